@@ -1,0 +1,81 @@
+"""Closed-loop evaluation of the privileged expert: outcome rates, speed and comfort per scenario.
+
+    python benchmarks/expert_eval.py --episodes 50 --scenarios intersection roundabout --seed 0
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ilkit.collectors.highway.env import DrivingEnv
+from ilkit.collectors.highway.expert import Expert
+from ilkit.collectors.highway.scenarios import SCENARIOS
+
+
+@dataclass
+class Stats:
+    outcomes: list[str] = field(default_factory=list)
+    lengths: list[int] = field(default_factory=list)
+    accs: list[float] = field(default_factory=list)
+    lat_accs: list[float] = field(default_factory=list)
+    failed_seeds: list[tuple[int, str]] = field(default_factory=list)
+    seconds: float = 0.0
+
+
+def run_episode(env: DrivingEnv, expert: Expert, seed: int, stats: Stats) -> None:
+    obs, info = env.reset(seed=seed)
+    expert.reset(env)
+    t0 = time.perf_counter()
+    steps, done, truncated = 0, False, False
+    while not (done or truncated):
+        action = expert.act(env)
+        obs, _, done, truncated, info = env.step(action)
+        steps += 1
+        stats.accs.append(float(action[0]))
+        ax, ay, heading = (obs["observation.state"][k] for k in (6, 7, 2))
+        if steps > 1:
+            stats.lat_accs.append(abs(-ax * np.sin(heading) + ay * np.cos(heading)))
+    stats.seconds += time.perf_counter() - t0
+    stats.lengths.append(steps)
+    outcome = ("success" if info["is_success"] else "collision" if info["crashed"]
+               else "offroad" if info["offroad"] else "timeout")
+    stats.outcomes.append(outcome)
+    if outcome != "success":
+        stats.failed_seeds.append((seed, outcome))
+
+
+def evaluate(scenario: str, episodes: int, seed: int) -> Stats:
+    env = DrivingEnv(scenario, images=False)
+    expert = Expert()
+    stats = Stats()
+    for k in range(episodes):
+        run_episode(env, expert, seed + k, stats)
+    return stats
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=list(SCENARIOS))
+    parser.add_argument("--seed", type=int, default=0, help="first seed; episode k uses seed + k")
+    args = parser.parse_args()
+    header = (f"{'scenario':<13}{'success':>8}{'collide':>8}{'offroad':>8}{'timeout':>8}{'len':>7}"
+              f"{'steps/s':>9}{'min acc':>8}{'p1 acc':>8}{'p95 lat':>8}{'max lat':>8}")
+    print(header)
+    for scenario in args.scenarios:
+        st = evaluate(scenario, args.episodes, args.seed)
+        rate = {o: st.outcomes.count(o) / len(st.outcomes) for o in ("success", "collision", "offroad", "timeout")}
+        accs, lat = np.array(st.accs), np.array(st.lat_accs)
+        print(f"{scenario:<13}{rate['success']:>8.2f}{rate['collision']:>8.2f}{rate['offroad']:>8.2f}"
+              f"{rate['timeout']:>8.2f}{np.mean(st.lengths):>7.0f}{sum(st.lengths) / st.seconds:>9.0f}"
+              f"{accs.min():>8.1f}{np.percentile(accs, 1):>8.1f}{np.percentile(lat, 95):>8.1f}{lat.max():>8.1f}")
+        if st.failed_seeds:
+            print(f"  failed: {st.failed_seeds}")
+
+
+if __name__ == "__main__":
+    main()

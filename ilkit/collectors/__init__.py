@@ -1,0 +1,1 @@
+"""Simulator collectors: `highway` (highway-env driving scenarios)."""

@@ -1,0 +1,209 @@
+"""`ilkit collect`: expert episodes into an interrupt-safe LeRobot dataset, in one or several processes.
+
+Attempt j (0, 1, 2, ...) drives scenario `scenarios[j % len(scenarios)]` with seed `seed + j`, so a
+collection is reproducible and `--resume` continues exactly where a stopped run ended. Episodes with
+non-finite values are dropped (counted, warned) and the next attempt takes their place.
+
+With `--workers N`, worker k runs attempts j = k, k + N, ... into its own shard (an interrupt-safe
+dataset of its own); the shards are merged with LeRobot's `aggregate_datasets` at the end, or after a
+Ctrl-C, or by the next `--resume` after a kill.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import shutil
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ilkit.collectors.highway.scenarios import FPS, get_scenario
+
+ROBOT_TYPE = "highway-env-kinematic-bicycle"
+
+
+@dataclass
+class CollectRequest:
+    scenarios: list[str]
+    episodes: int
+    root: Path
+    repo_id: str
+    workers: int = 1
+    images: bool = True
+    resume: bool = False
+    seed: int = 0
+    config: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class CollectReport:
+    episodes: int = 0
+    frames: int = 0
+    dropped: int = 0
+    seconds: float = 0.0
+    t0: float = 0.0
+    outcomes: dict[str, dict[str, int]] = field(default_factory=dict)
+
+    def add(self, scenario: str, outcome: str, frames: int) -> None:
+        self.episodes += 1
+        self.frames += frames
+        per = self.outcomes.setdefault(scenario, {})
+        per[outcome] = per.get(outcome, 0) + 1
+
+    def summary(self) -> str:
+        lines = [f"collected {self.episodes} episodes, {self.frames} frames in {self.seconds:.1f} s "
+                 f"({self.frames / max(self.seconds, 1e-9):.1f} frames/s); dropped (non-finite): {self.dropped}"]
+        for sc, per in sorted(self.outcomes.items()):
+            n = sum(per.values())
+            lines.append(f"  {sc}: expert success {per.get('success', 0) / n:.1%} over {n} episodes "
+                         + ", ".join(f"{k} {v}" for k, v in sorted(per.items())))
+        return "\n".join(lines)
+
+
+def shards_dir(root: Path) -> Path:
+    return root.parent / f".{root.name}.ilkit-shards"
+
+
+def _writer(root: Path, req: CollectRequest):
+    from ilkit.collectors.highway.expert import Expert
+    from ilkit.datasets.schema import SCHEMA_VERSION, driving_features
+    from ilkit.datasets.writer import EpisodeWriter
+
+    meta = {"schema_version": SCHEMA_VERSION, "fps": FPS, "robot_type": ROBOT_TYPE,
+            "scenarios": {s: get_scenario(s).full_config(req.config) for s in req.scenarios},
+            "expert": {"name": Expert.name, "version": Expert.version}, "images": req.images}
+    return EpisodeWriter(root, req.repo_id, driving_features(images=req.images), FPS, ROBOT_TYPE,
+                         use_videos=req.images, collection_meta=meta)
+
+
+def _next_attempt(root: Path) -> int:
+    from ilkit.datasets.writer import read_episode_log
+
+    log = read_episode_log(root)
+    return max((e["attempt"] for e in log), default=-1) + 1
+
+
+def _run_worker(req: CollectRequest, root: Path, quota: int, first: int, stride: int, queue,
+                compact: bool = True) -> None:
+    """Collect `quota` more episodes into `root`, from attempt `first`, every `stride` attempts."""
+    from ilkit.collectors.episode import run_episode
+    from ilkit.collectors.highway.env import DrivingEnv
+    from ilkit.collectors.highway.expert import Expert
+    from ilkit.datasets.schema import flatten
+
+    if quota <= 0:
+        return
+    writer = _writer(root, req)
+    envs: dict[str, DrivingEnv] = {}
+    expert = Expert()
+    attempt, done = first, 0
+    while done < quota:
+        scenario = req.scenarios[attempt % len(req.scenarios)]
+        env = envs.get(scenario) or envs.setdefault(scenario, DrivingEnv(scenario, req.images, req.config))
+        seed = req.seed + attempt
+        ep = run_episode(env, expert, seed)
+        if not ep.finite:
+            warnings.warn(f"dropped episode (attempt {attempt}, {scenario}, seed {seed}): non-finite values")
+            queue.put(("dropped", scenario, 0, ""))
+        else:
+            writer.add_episode([flatten(f) for f in ep.frames], task=get_scenario(scenario).description, episode_meta={
+                "attempt": attempt, "scenario": scenario, "seed": seed, "env_config": env.config,
+                "expert": expert.name, "expert_version": expert.version, "outcome": ep.outcome,
+                "length": len(ep.frames), "return": ep.ret, "images": req.images})
+            queue.put(("episode", scenario, len(ep.frames), ep.outcome))
+            done += 1
+        attempt += stride
+    writer.close(compact_files=compact)
+
+
+class _DirectQueue:
+    def __init__(self, report: CollectReport, bar) -> None:
+        self.report, self.bar = report, bar
+
+    def put(self, msg) -> None:
+        _record(msg, self.report, self.bar)
+
+
+def _record(msg, report: CollectReport, bar) -> None:
+    kind, scenario, frames, outcome = msg
+    if kind == "dropped":
+        report.dropped += 1
+        return
+    report.add(scenario, outcome, frames)
+    bar.update(1)
+    bar.set_postfix(frames=report.frames, fps=f"{report.frames / max(time.perf_counter() - report.t0, 1e-9):.0f}")
+
+
+def merge_shards(root: Path, repo_id: str) -> int:
+    """Merge completed worker shards (after an existing dataset at `root`) into `root`. Returns episodes merged."""
+    from ilkit.datasets.writer import compact, read_episode_log
+
+    sdir = shards_dir(root)
+    shards = sorted(p for p in sdir.glob("shard-*") if (p / "meta" / "info.json").exists()) if sdir.exists() else []
+    merged = sum(len(read_episode_log(s)) for s in shards)
+    if merged:
+        compact(root, repo_id, sources=([root] if root.exists() else []) + shards)
+    shutil.rmtree(sdir, ignore_errors=True)
+    return merged
+
+
+def collect(req: CollectRequest) -> CollectReport:
+    from tqdm import tqdm
+
+    for s in req.scenarios:
+        get_scenario(s)
+    root = req.root
+    if root.exists() and not req.resume:
+        raise FileExistsError(f"{root} already exists; pass --resume to continue it, or choose a new --root")
+    if req.resume:
+        merge_shards(root, req.repo_id)
+    from ilkit.datasets.writer import read_episode_log
+
+    have = len(read_episode_log(root)) if root.exists() else 0
+    todo = max(req.episodes - have, 0)
+    first = _next_attempt(root) if root.exists() else 0
+    report = CollectReport(t0=time.perf_counter())
+    bar = tqdm(total=todo, desc=f"collect {','.join(req.scenarios)}", unit="ep")
+    try:
+        if req.workers <= 1:
+            _run_worker(req, root, todo, first, 1, _DirectQueue(report, bar))
+        else:
+            _collect_parallel(req, root, todo, first, report, bar)
+    finally:
+        bar.close()
+        report.seconds = time.perf_counter() - report.t0
+        if req.workers > 1:
+            merge_shards(root, req.repo_id)
+    return report
+
+
+def _collect_parallel(req: CollectRequest, root: Path, todo: int, first: int, report: CollectReport, bar) -> None:
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    w = req.workers
+    quotas = [todo // w + (1 if k < todo % w else 0) for k in range(w)]
+    procs = [ctx.Process(target=_run_worker, args=(req, shards_dir(root) / f"shard-{k}", quotas[k], first + k, w, queue, False),
+                         daemon=True) for k in range(w) if quotas[k] > 0]
+    for p in procs:
+        p.start()
+    received = 0
+    try:
+        while received < todo:
+            try:
+                msg = queue.get(timeout=1.0)
+            except Exception:
+                if not any(p.is_alive() for p in procs):
+                    raise RuntimeError("a collection worker died; completed episodes are kept, rerun with --resume")
+                continue
+            _record(msg, report, bar)
+            received += msg[0] == "episode"
+        for p in procs:
+            p.join()
+    finally:
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+                p.join()

@@ -1,0 +1,1 @@
+"""highway-env driving: scenarios, ego, world-frame context features, risk labels and the privileged expert."""

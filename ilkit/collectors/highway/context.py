@@ -1,0 +1,240 @@
+"""Per-frame world-frame features of a highway-env scene: ego, agents with history, lanes, goal, route, command.
+
+Everything is in highway-env's world frame (x right, y down on screen, heading in rad, clockwise positive
+on screen, metres and seconds). `docs/DATASETS.md` documents every array built here.
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+N_AGENTS = 32  # nearest other agents kept per frame
+AGENT_HISTORY = 5  # frames per agent: index 0 = now, k = k frames back
+AGENT_RADIUS = 50.0  # m
+AGENT_FEATURES = ("x", "y", "heading", "vx", "vy", "length", "width")
+N_LANES = 32  # lane polylines kept per frame
+LANE_POINTS = 20  # points per polyline
+LANE_SPACING = 3.0  # m between points
+LANE_RADIUS = 50.0  # m
+LANE_META = ("on_route", "left", "right", "next", "speed_limit")
+ROUTE_POINTS = 30  # route centreline points ahead of the ego, LANE_SPACING apart
+STATE_NAMES = ("x", "y", "heading", "vx", "vy", "speed", "ax", "ay", "yaw_rate", "length", "width")
+COMMANDS = ("follow_lane", "left", "right", "straight", "change_lane_left", "change_lane_right")
+COMMAND_HORIZON = 80.0  # m of route before the goal edge on which a junction command is active
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+@dataclass
+class _LaneSamples:
+    index: tuple[str, str, int]
+    s: np.ndarray  # (n,) arc length of each sample
+    xy: np.ndarray  # (n, 2)
+    width: np.ndarray  # (n,)
+    goal_dist: np.ndarray  # (n,) route distance to the goal, nan where the goal is unreachable
+
+
+class MapCache:
+    """Static lane samples and route distances of one episode's road network (roads never move)."""
+
+    def __init__(self, network, goal, route: list[tuple[str, str]]) -> None:
+        self.network = network
+        self.route = route
+        node_dist = self._distances_to_goal(goal)
+        self.lanes: list[_LaneSamples] = []
+        for index, lane in network.lanes_dict().items():
+            s = np.arange(0.0, lane.length + 1e-6, LANE_SPACING)
+            xy = np.array([lane.position(si, 0.0) for si in s])
+            width = np.array([lane.width_at(si) for si in s])
+            if index[:2] == goal.edge:
+                goal_dist = goal.s - s
+            elif index[1] in node_dist:
+                goal_dist = node_dist[index[1]] + lane.length - s
+            else:
+                goal_dist = np.full_like(s, np.nan)
+            self.lanes.append(_LaneSamples(index, s, xy, width, goal_dist))
+        self._lane_pos = {ls.index: li for li, ls in enumerate(self.lanes)}
+        self.all_xy = np.concatenate([ls.xy for ls in self.lanes])
+        self._offsets = np.cumsum([0] + [len(ls.s) for ls in self.lanes])
+        self.route_xy = self._route_polyline()
+
+    def _distances_to_goal(self, goal) -> dict[str, float]:
+        """Dijkstra backwards over the lane graph: metres from each node to the goal point."""
+        reverse: dict[str, list[tuple[str, float]]] = {}
+        for a, outs in self.network.graph.items():
+            for b, lanes in outs.items():
+                reverse.setdefault(b, []).append((a, lanes[0].length))
+        dist = {goal.edge[0]: goal.s}
+        heap = [(goal.s, goal.edge[0])]
+        while heap:
+            d, node = heapq.heappop(heap)
+            if d > dist.get(node, np.inf):
+                continue
+            for prev, length in reverse.get(node, []):
+                if d + length < dist.get(prev, np.inf):
+                    dist[prev] = d + length
+                    heapq.heappush(heap, (d + length, prev))
+        return dist
+
+    def _route_polyline(self) -> np.ndarray:
+        """Route centreline samples (on lane 0 of each route edge), in order."""
+        return np.concatenate([self.lanes[self._lane_pos[(a, b, 0)]].xy for a, b in self.route])
+
+    def polylines_near(self, center: np.ndarray) -> dict[str, np.ndarray]:
+        """The N_LANES nearest polylines: runs of up to LANE_POINTS samples within LANE_RADIUS."""
+        near = np.linalg.norm(self.all_xy - center, axis=1) <= LANE_RADIUS
+        chunks = []  # (min distance, lane, start, stop)
+        for li, ls in enumerate(self.lanes):
+            mask = near[self._offsets[li]:self._offsets[li + 1]]
+            if not mask.any():
+                continue
+            idx = np.flatnonzero(mask)
+            runs = np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1)
+            for run in runs:
+                for start in range(run[0], run[-1] + 1, LANE_POINTS):
+                    stop = min(start + LANE_POINTS, run[-1] + 1)
+                    d = np.linalg.norm(ls.xy[start:stop] - center, axis=1).min()
+                    chunks.append((d, li, start, stop))
+        chunks.sort(key=lambda c: c[0])
+        chunks = chunks[:N_LANES]
+        out = {
+            "points": np.zeros((N_LANES, LANE_POINTS, 2), np.float32),
+            "width": np.zeros((N_LANES, LANE_POINTS), np.float32),
+            "goal_dist": np.zeros((N_LANES, LANE_POINTS), np.float32),
+            "mask": np.zeros((N_LANES, LANE_POINTS), np.float32),
+            "meta": np.full((N_LANES, len(LANE_META)), -1.0, np.float32),
+        }
+        slots: dict[int, list[tuple[int, int, int]]] = {}
+        for k, (_, li, start, stop) in enumerate(chunks):
+            slots.setdefault(li, []).append((start, stop, k))
+        route_edges = set(self.route)
+        for k, (_, li, start, stop) in enumerate(chunks):
+            ls = self.lanes[li]
+            n = stop - start
+            out["points"][k, :n] = ls.xy[start:stop]
+            out["width"][k, :n] = ls.width[start:stop]
+            reachable = np.isfinite(ls.goal_dist[start:stop])
+            out["goal_dist"][k, :n] = np.where(reachable, ls.goal_dist[start:stop], -1.0)
+            out["mask"][k, :n] = 1.0
+            lane = self.network.get_lane(ls.index)
+            out["meta"][k] = (float(ls.index[:2] in route_edges),
+                              self._neighbour_slot(ls.index, -1, start, stop, slots),
+                              self._neighbour_slot(ls.index, +1, start, stop, slots),
+                              self._next_slot(li, stop, slots),
+                              lane.speed_limit or 0.0)
+        return out
+
+    def _neighbour_slot(self, index, step: int, start: int, stop: int, slots) -> float:
+        """Slot of the chunk on the side lane (lane id + step) that overlaps this chunk's samples."""
+        li = self._lane_pos.get((index[0], index[1], index[2] + step))
+        for s0, s1, slot in slots.get(li, []):
+            if s0 < stop and start < s1:
+                return float(slot)
+        return -1.0
+
+    def _next_slot(self, li: int, stop: int, slots) -> float:
+        ls = self.lanes[li]
+        if stop < len(ls.s):
+            return next((float(k) for s0, _, k in slots.get(li, []) if s0 == stop), -1.0)
+        for b_next, lanes in self.network.graph.get(ls.index[1], {}).items():
+            nli = self._lane_pos.get((ls.index[1], b_next, min(ls.index[2], len(lanes) - 1)))
+            slot = next((k for s0, _, k in slots.get(nli, []) if s0 == 0), None)
+            if slot is not None:
+                return float(slot)
+        return -1.0
+
+    def route_ahead(self, position: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """ROUTE_POINTS route samples from the one nearest the ego onward, with a validity mask."""
+        i = int(np.argmin(np.linalg.norm(self.route_xy - position, axis=1)))
+        pts = self.route_xy[i:i + ROUTE_POINTS]
+        out = np.zeros((ROUTE_POINTS, 2), np.float32)
+        mask = np.zeros(ROUTE_POINTS, np.float32)
+        out[:len(pts)] = pts
+        mask[:len(pts)] = 1.0
+        return out, mask
+
+
+class AgentTracker:
+    """Keeps each NPC's last AGENT_HISTORY states, keyed by identity (intersection adds and removes cars)."""
+
+    def __init__(self) -> None:
+        self.ids: dict[int, int] = {}
+        self.history: dict[int, deque] = {}
+        self.next_id = 0
+
+    def update(self, vehicles, ego) -> None:
+        seen = set()
+        for v in vehicles:
+            if v is ego:
+                continue
+            key = id(v)
+            seen.add(key)
+            if key not in self.ids:
+                self.ids[key] = self.next_id
+                self.next_id += 1
+                self.history[key] = deque(maxlen=AGENT_HISTORY)
+            vel = v.velocity
+            self.history[key].appendleft(
+                (v.position[0], v.position[1], v.heading, vel[0], vel[1], v.LENGTH, v.WIDTH))
+        for key in list(self.history):
+            if key not in seen:  # removed from the road; CPython may reuse its id() for a new car
+                del self.history[key]
+                del self.ids[key]
+
+    def nearest(self, center: np.ndarray) -> dict[str, np.ndarray]:
+        keys = sorted(self.history, key=lambda k: np.hypot(*(np.array(self.history[k][0][:2]) - center)))
+        keys = [k for k in keys if np.hypot(*(np.array(self.history[k][0][:2]) - center)) <= AGENT_RADIUS]
+        out = {
+            "agents": np.zeros((N_AGENTS, AGENT_HISTORY, len(AGENT_FEATURES)), np.float32),
+            "mask": np.zeros((N_AGENTS, AGENT_HISTORY), np.float32),
+            "id": np.full((N_AGENTS,), -1, np.int64),
+        }
+        for slot, key in enumerate(keys[:N_AGENTS]):
+            hist = np.array(self.history[key], dtype=np.float32)
+            out["agents"][slot, :len(hist)] = hist
+            out["mask"][slot, :len(hist)] = 1.0
+            out["id"][slot] = self.ids[key]
+        return out
+
+
+def ego_state(ego, prev: np.ndarray | None, dt: float) -> np.ndarray:
+    """STATE_NAMES of the ego; acceleration and yaw rate are backward differences (zero on the first frame)."""
+    vx, vy = ego.velocity
+    ax = ay = yaw_rate = 0.0
+    if prev is not None:
+        ax, ay = (vx - prev[3]) / dt, (vy - prev[4]) / dt
+        yaw_rate = float(wrap_angle(ego.heading - prev[2])) / dt
+    return np.array([ego.position[0], ego.position[1], wrap_angle(ego.heading), vx, vy, ego.speed,
+                     ax, ay, yaw_rate, ego.LENGTH, ego.WIDTH], dtype=np.float32)
+
+
+def navigation_command(env, map_cache: MapCache, target_lane_id: int | None) -> int:
+    """High-level command from the route (COMMANDS); lane-change commands come from the planned lane."""
+    ego = env.vehicle
+    if target_lane_id is not None and target_lane_id != ego.lane_index[2]:
+        return COMMANDS.index("change_lane_left" if target_lane_id < ego.lane_index[2] else "change_lane_right")
+    route = map_cache.route
+    edge = ego.lane_index[:2]
+    if edge == env.goal.edge or edge not in route:
+        return COMMANDS.index("follow_lane")
+    ahead = route[route.index(edge):]
+    branches = any(len(env.road.network.graph.get(a, {})) > 1 for a, _ in ahead[1:])
+    lane = env.road.network.get_lane(ego.lane_index)
+    dist = lane.length - lane.local_coordinates(ego.position)[0]
+    dist += sum(env.road.network.get_lane((a, b, 0)).length for a, b in ahead[1:-1])
+    if not branches or dist > COMMAND_HORIZON:
+        return COMMANDS.index("follow_lane")
+    start = env.road.network.get_lane((*route[0], 0))
+    goal_lane = env.road.network.get_lane((*env.goal.edge, 0))
+    turn = float(wrap_angle(goal_lane.heading_at(goal_lane.length) - start.heading_at(start.length)))
+    if turn > np.pi / 4:
+        return COMMANDS.index("right")  # y points down: a positive heading change turns right
+    if turn < -np.pi / 4:
+        return COMMANDS.index("left")
+    return COMMANDS.index("straight")

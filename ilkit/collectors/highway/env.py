@@ -1,0 +1,113 @@
+"""`DrivingEnv`: a gymnasium env over an ilkit scenario that observes ilkit's world-frame features.
+
+Actions are physical: (acceleration m/s², steering rad), float32. They are rounded to float32 before they
+are executed, so a recorded action replays bit-exactly.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from ilkit.collectors.highway import context as ctx
+from ilkit.collectors.highway.ego import ACCELERATION_RANGE, STEERING_RANGE, to_normalized
+from ilkit.collectors.highway.risk import risk_labels
+from ilkit.collectors.highway.scenarios import FPS, get_scenario
+
+IMAGE_SIZE = 96  # px, square top-down camera
+IMAGE_METRES = 64.0  # m covered by the camera's width
+
+
+def _headless_rendering() -> None:
+    # highway-env draws nothing under SDL's "dummy" driver (shared/notes/highway_env.md, pitfall 1).
+    if os.environ.get("SDL_VIDEODRIVER") == "dummy":
+        warnings.warn("SDL_VIDEODRIVER=dummy renders black frames in highway-env; using 'offscreen'")
+        os.environ["SDL_VIDEODRIVER"] = "offscreen"
+    os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
+    os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+
+
+class DrivingEnv(gym.Env):
+    """One scenario, observed as the dict of `observation.*` features that ilkit datasets store."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": FPS}
+
+    def __init__(self, scenario: str, images: bool = True, config: dict[str, Any] | None = None) -> None:
+        self.spec_ = get_scenario(scenario)
+        self.images = images
+        self.config = self.spec_.full_config(config)
+        if images:
+            _headless_rendering()
+            self.config.update({"screen_width": IMAGE_SIZE, "screen_height": IMAGE_SIZE,
+                                "scaling": IMAGE_SIZE / IMAGE_METRES, "centering_position": [0.5, 0.5]})
+        self.sim = self.spec_.env_class(config=self.config, render_mode="rgb_array" if images else None)
+        self.render_mode = "rgb_array" if images else None
+        self.action_space = gym.spaces.Box(np.array([ACCELERATION_RANGE[0], STEERING_RANGE[0]], np.float32),
+                                           np.array([ACCELERATION_RANGE[1], STEERING_RANGE[1]], np.float32))
+        self.dt = 1.0 / self.config["policy_frequency"]
+        self.map: ctx.MapCache | None = None
+
+    @property
+    def scenario(self) -> str:
+        return self.spec_.name
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.sim.reset(seed=seed)
+        self.map = ctx.MapCache(self.sim.road.network, self.sim.goal, self.sim.route)
+        self.tracker = ctx.AgentTracker()
+        self._prev_state = None
+        self.steps = 0
+        return self._observe(), self._info()
+
+    def step(self, action: np.ndarray):
+        action = np.asarray(action, dtype=np.float32)
+        if action.shape != (2,) or not np.all(np.isfinite(action)):
+            raise ValueError(f"action must be 2 finite floats (acceleration, steering), got {action!r}")
+        _, reward, terminated, truncated, _ = self.sim.step(to_normalized(action))
+        self.steps += 1
+        return self._observe(), float(reward), bool(terminated), bool(truncated), self._info()
+
+    def render(self) -> np.ndarray | None:
+        return self.sim.render() if self.images else None
+
+    def command(self, planned_lane_id: int | None = None) -> int:
+        return ctx.navigation_command(self.sim, self.map, planned_lane_id)
+
+    def _observe(self) -> dict[str, np.ndarray]:
+        ego = self.sim.vehicle
+        state = ctx.ego_state(ego, self._prev_state, self.dt)
+        self._prev_state = state
+        self.tracker.update(self.sim.road.vehicles, ego)
+        agents = self.tracker.nearest(ego.position)
+        lanes = self.map.polylines_near(ego.position)
+        route, route_mask = self.map.route_ahead(ego.position)
+        obs = {
+            "observation.state": state,
+            "observation.agents": agents["agents"],
+            "observation.agents_mask": agents["mask"],
+            "observation.agents_id": agents["id"],
+            "observation.lanes": lanes["points"],
+            "observation.lanes_width": lanes["width"],
+            "observation.lanes_goal_dist": lanes["goal_dist"],
+            "observation.lanes_mask": lanes["mask"],
+            "observation.lanes_meta": lanes["meta"],
+            "observation.goal": np.asarray(self.sim.goal_position, dtype=np.float32),
+            "observation.route": route,
+            "observation.route_mask": route_mask,
+            "observation.command": np.array([self.command()], dtype=np.int64),
+        }
+        self.risk = risk_labels(state, agents["agents"][:, 0], agents["mask"][:, 0])
+        if self.images:
+            obs["observation.images.topdown"] = self.render()
+        return obs
+
+    def _info(self) -> dict[str, Any]:
+        info = self.sim._info(None)
+        info["risk"] = self.risk
+        info["goal_reached"] = bool(self.sim.goal_reached())
+        return info

@@ -1,0 +1,1 @@
+"""Dataset schema, interrupt-safe writer, inspection and hub publishing."""

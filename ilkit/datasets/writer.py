@@ -1,0 +1,155 @@
+"""Interrupt-safe episode writer on top of LeRobot's `LeRobotDataset.create/resume/save_episode/finalize`.
+
+LeRobot leaves an unreadable dataset when `finalize()` never runs (shared/notes/lerobot_0.6.md). ilkit keeps
+two folders:
+
+- a hidden *work* folder where one LeRobot writer stays open for the whole collection. Its file-size limits
+  are set so low that every episode starts new data, video and episode-metadata files, and after each
+  `save_episode` the writer's open parquet files are closed. Files of a completed episode are therefore
+  never written again;
+- the dataset folder itself, which after every episode is replaced by a snapshot of the work folder:
+  hard links to the immutable files, copies of the few files LeRobot rewrites in place (`meta/*.json`,
+  `meta/tasks.parquet`, ilkit's episode log), swapped in with one atomic `renameat2(RENAME_EXCHANGE)`.
+
+So at any instant, even under SIGKILL, the dataset folder is a finalized LeRobot dataset holding every
+completed episode. `close()` finalizes the work folder and compacts the per-episode files into LeRobot's
+usual large files with `aggregate_datasets`. A stale work folder left by a kill is discarded on the next
+open, and the writer resumes from the dataset folder.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ILKIT_EPISODES = "meta/ilkit_episodes.jsonl"
+ILKIT_COLLECTION = "meta/ilkit_collection.json"
+_IMMUTABLE = ("data/", "videos/", "meta/episodes/")
+_RENAME_EXCHANGE = 2
+_ONE_EPISODE_PER_FILE_MB = 1e-6
+
+
+def exchange(a: Path, b: Path) -> None:
+    """Atomically swap two paths (Linux renameat2)."""
+    libc = ctypes.CDLL(None, use_errno=True)
+    at_fdcwd = -100
+    if libc.renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), _RENAME_EXCHANGE) != 0:
+        err = ctypes.get_errno()
+        raise OSError(err, f"renameat2 exchange {a} <-> {b} failed: {os.strerror(err)}")
+
+
+def publish(src: Path, dst: Path) -> None:
+    """Make `dst` an exact snapshot of `src` in one atomic step (immutable files are hard-linked)."""
+    stage = dst.parent / f".{dst.name}.ilkit-stage"
+    shutil.rmtree(stage, ignore_errors=True)
+
+    def link_or_copy(s: str, d: str) -> None:
+        if Path(s).relative_to(src).as_posix().startswith(_IMMUTABLE):
+            os.link(s, d)
+        else:
+            shutil.copy2(s, d)
+
+    shutil.copytree(src, stage, copy_function=link_or_copy, ignore=shutil.ignore_patterns("images"))
+    if dst.exists():
+        exchange(stage, dst)
+        shutil.rmtree(stage)
+    else:
+        stage.rename(dst)
+
+
+def read_episode_log(root: Path) -> list[dict[str, Any]]:
+    path = Path(root) / ILKIT_EPISODES
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def read_collection_meta(root: Path) -> dict[str, Any]:
+    path = Path(root) / ILKIT_COLLECTION
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def to_jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    return obj
+
+
+def compact(root: Path, repo_id: str, sources: list[Path] | None = None) -> None:
+    """Rewrite `sources` (default: `root` itself) into `root` with LeRobot's default file sizes, atomically."""
+    from lerobot.datasets.aggregate import aggregate_datasets
+
+    sources = sources or [root]
+    out = root.parent / f".{root.name}.ilkit-compact"
+    shutil.rmtree(out, ignore_errors=True)
+    aggregate_datasets([repo_id] * len(sources), repo_id, roots=sources, aggr_root=out)
+    log = [e for src in sources for e in read_episode_log(src)]
+    for i, e in enumerate(log):
+        e["episode_index"] = i
+    (out / ILKIT_EPISODES).write_text("".join(json.dumps(e) + "\n" for e in log))
+    shutil.copy2(sources[0] / ILKIT_COLLECTION, out / ILKIT_COLLECTION)
+    if root.exists():
+        exchange(out, root)
+        shutil.rmtree(out)
+    else:
+        out.rename(root)
+
+
+class EpisodeWriter:
+    """Appends whole episodes to the LeRobot dataset at `root`; each `add_episode` is one atomic commit."""
+
+    def __init__(self, root: Path, repo_id: str, features: dict, fps: int, robot_type: str,
+                 use_videos: bool, collection_meta: dict[str, Any]) -> None:
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        self.root = Path(root)
+        self.repo_id = repo_id
+        self.work = self.root.parent / f".{self.root.name}.ilkit-work"
+        shutil.rmtree(self.work, ignore_errors=True)
+        if self.root.exists():
+            publish(self.root, self.work)
+            self.ds = LeRobotDataset.resume(repo_id, root=self.work, streaming_encoding=use_videos)
+        else:
+            self.ds = LeRobotDataset.create(repo_id, fps=fps, features=features, root=self.work,
+                                            robot_type=robot_type, use_videos=use_videos,
+                                            streaming_encoding=use_videos, metadata_buffer_size=1)
+            (self.work / ILKIT_COLLECTION).write_text(json.dumps(to_jsonable(collection_meta), indent=2))
+        self.ds.meta._metadata_buffer_size = 1
+        self.ds.meta.update_chunk_settings(data_files_size_in_mb=_ONE_EPISODE_PER_FILE_MB,
+                                           video_files_size_in_mb=_ONE_EPISODE_PER_FILE_MB)
+        self.added = 0
+
+    @property
+    def num_episodes(self) -> int:
+        return self.ds.meta.total_episodes
+
+    def add_episode(self, frames: list[dict[str, Any]], task: str, episode_meta: dict[str, Any]) -> None:
+        for frame in frames:
+            self.ds.add_frame({**frame, "task": task})
+        self.ds.save_episode()
+        self.ds.writer.close_writer()
+        self.ds.meta._close_writer()
+        meta = to_jsonable({"episode_index": self.ds.meta.total_episodes - 1, **episode_meta})
+        with open(self.work / ILKIT_EPISODES, "a") as f:
+            f.write(json.dumps(meta) + "\n")
+        publish(self.work, self.root)
+        self.added += 1
+
+    def close(self, compact_files: bool = True) -> None:
+        """Finalize; with `compact_files`, merge the per-episode files into LeRobot's usual large files."""
+        self.ds.finalize()
+        if self.added and compact_files:
+            compact(self.root, self.repo_id)
+        shutil.rmtree(self.work, ignore_errors=True)

@@ -1,0 +1,1 @@
+"""Closed-loop evaluation and visualisation (Rerun)."""

@@ -1,0 +1,1 @@
+"""LeRobot policy plugins, one folder per method (see docs/ARCHITECTURE.md)."""
