@@ -89,14 +89,23 @@ def _next_attempt(root: Path) -> int:
 def _run_worker(req: CollectRequest, root: Path, quota: int, first: int, stride: int, queue,
                 compact: bool = True) -> None:
     """Collect `quota` more episodes into `root`, from attempt `first`, every `stride` attempts."""
+    if quota <= 0:
+        return
+    writer = _writer(root, req)
+    try:
+        _drive(req, writer, quota, first, stride, queue)
+    except BaseException:
+        writer.abort()
+        raise
+    writer.close(compact_files=compact)
+
+
+def _drive(req: CollectRequest, writer, quota: int, first: int, stride: int, queue) -> None:
     from ilkit.collectors.episode import run_episode
     from ilkit.collectors.highway.env import DrivingEnv
     from ilkit.collectors.highway.expert import Expert
     from ilkit.datasets.schema import flatten
 
-    if quota <= 0:
-        return
-    writer = _writer(root, req)
     envs: dict[str, DrivingEnv] = {}
     expert = Expert()
     attempt, done = first, 0
@@ -116,7 +125,6 @@ def _run_worker(req: CollectRequest, root: Path, quota: int, first: int, stride:
             queue.put(("episode", scenario, len(ep.frames), ep.outcome))
             done += 1
         attempt += stride
-    writer.close(compact_files=compact)
 
 
 class _DirectQueue:

@@ -147,6 +147,10 @@ class EpisodeWriter:
         publish(self.work, self.root)
         self.added += 1
 
+    def abort(self) -> None:
+        """Drop the unfinished episode; the dataset folder keeps every completed one."""
+        shutil.rmtree(self.work, ignore_errors=True)
+
     def close(self, compact_files: bool = True) -> None:
         """Finalize; with `compact_files`, merge the per-episode files into LeRobot's usual large files."""
         self.ds.finalize()

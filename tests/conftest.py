@@ -1,0 +1,28 @@
+"""Shared test set-up: offline hub, private caches, quiet encoders, and small collected datasets."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+_CACHE = Path(tempfile.mkdtemp(prefix="ilkit-test-cache-"))
+os.environ["HF_HUB_OFFLINE"] = "1"
+os.environ["HF_DATASETS_CACHE"] = str(_CACHE / "datasets")
+os.environ["HF_LEROBOT_HOME"] = str(_CACHE / "lerobot")
+os.environ.setdefault("SVT_LOG", "1")
+os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+
+import pytest  # noqa: E402
+
+SHORT = {"duration": 4}  # s: keeps test episodes at <= 40 frames
+
+
+@pytest.fixture(scope="session")
+def merge_dataset(tmp_path_factory) -> tuple[Path, str]:
+    """2 short merge episodes with images, collected once per test session."""
+    from ilkit.collectors.collect import CollectRequest, collect
+
+    root = tmp_path_factory.mktemp("ds") / "merge"
+    collect(CollectRequest(["merge"], 2, root, "local/merge", images=True, config=SHORT))
+    return root, "local/merge"

@@ -1,0 +1,190 @@
+"""Collection: exact replay, stock LeRobot loading, interrupt safety, resume, parallel merge, bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import SHORT
+from ilkit.collectors.collect import CollectRequest, collect
+from ilkit.datasets.writer import read_episode_log
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "ilkit.cli", *args]
+
+
+def _load(root: Path, repo_id: str):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    return LeRobotDataset(repo_id, root=root)
+
+
+def _columns(ds, keys: list[str]) -> dict[str, np.ndarray]:
+    table = ds.hf_dataset.with_format("numpy")
+    return {k: np.asarray(table[k]) for k in keys}
+
+
+@pytest.mark.parametrize("scenario", ["highway", "intersection", "roundabout"])
+def test_replaying_recorded_actions_reproduces_the_episode(tmp_path, scenario):
+    from ilkit.collectors.highway.env import DrivingEnv
+
+    root = tmp_path / scenario
+    collect(CollectRequest([scenario], 1, root, f"local/{scenario}", images=False, config={"duration": 6}))
+    ds = _load(root, f"local/{scenario}")
+    cols = _columns(ds, ["action", "observation.state", "observation.agents", "next.done"])
+    meta = read_episode_log(root)[0]
+    env = DrivingEnv(meta["scenario"], images=False, config=meta["env_config"])
+    obs, _ = env.reset(seed=meta["seed"])
+    states, agents = [obs["observation.state"]], [obs["observation.agents"].reshape(-1)]
+    for action in cols["action"][:-1]:
+        obs, *_ = env.step(action)
+        states.append(obs["observation.state"])
+        agents.append(obs["observation.agents"].reshape(-1))
+    assert len(cols["action"]) == meta["length"] > 10
+    np.testing.assert_array_equal(np.stack(states), cols["observation.state"])
+    np.testing.assert_array_equal(np.stack(agents), cols["observation.agents"])
+    *_, terminated, truncated, info = env.step(cols["action"][-1])
+    assert terminated or truncated
+    assert cols["next.done"][-1] and not cols["next.done"][:-1].any()
+
+
+def test_stock_lerobot_reads_the_dataset(merge_dataset):
+    root, repo_id = merge_dataset
+    ds = _load(root, repo_id)
+    log = read_episode_log(root)
+    assert ds.num_episodes == len(log) == 2
+    assert ds.num_frames == sum(e["length"] for e in log)
+    assert ds.meta.video_keys == ["observation.images.topdown"]
+    item = ds[3]
+    image = item["observation.images.topdown"]
+    assert tuple(image.shape) == (3, 96, 96)
+    assert float(image.std()) > 0.01, "top-down image is constant (black-frame pitfall)"
+    assert item["observation.state"].shape == (11,)
+    assert item["action"].shape == (2,)
+    for e in log:
+        assert {"scenario", "seed", "env_config", "expert", "expert_version", "outcome"} <= set(e)
+
+
+def test_risk_labels_and_flags_are_consistent(merge_dataset):
+    root, repo_id = merge_dataset
+    cols = _columns(_load(root, repo_id), ["risk.score", "risk.ttc", "risk.min_dist", "next.collision",
+                                           "next.offroad", "next.success", "next.done"])
+    assert ((cols["risk.score"] >= 0) & (cols["risk.score"] <= 1)).all()
+    assert (cols["risk.ttc"] >= 0).all() and (cols["risk.min_dist"] >= 0).all()
+    bad = cols["next.collision"] | cols["next.offroad"]
+    assert (cols["risk.score"][bad] == 1).all()
+    assert not (cols["next.success"] & ~cols["next.done"]).any()
+
+
+def _wait_for_episodes(root: Path, n: int, proc: subprocess.Popen, timeout: float = 240) -> None:
+    t0 = time.time()
+    while len(read_episode_log(root)) < n:
+        assert proc.poll() is None, proc.stderr.read().decode()[-3000:]
+        assert time.time() - t0 < timeout, "collection too slow"
+        time.sleep(0.2)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT])
+def test_killed_collection_keeps_every_completed_episode_and_resumes(tmp_path, sig):
+    root = tmp_path / "killed"
+    args = ["collect", "--env", "merge", "--episodes", "30", "--no-images", "--root", str(root), "--set", "duration=3"]
+    proc = subprocess.Popen(_cli(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    _wait_for_episodes(root, 2, proc)
+    time.sleep(0.7)  # land somewhere inside a later episode or its commit
+    proc.send_signal(sig)
+    proc.wait(timeout=60)
+    log = read_episode_log(root)
+    ds = _load(root, f"local/{root.name}")
+    assert ds.num_episodes == len(log) >= 2
+    assert ds.num_frames == sum(e["length"] for e in log)
+    if sig == signal.SIGINT:
+        assert proc.returncode == 130
+        assert b"continue with --resume" in proc.stderr.read()
+
+    target = len(log) + 1
+    done = subprocess.run(_cli(*args[:4], str(target), *args[5:], "--resume"), capture_output=True, timeout=300)
+    assert done.returncode == 0, done.stderr.decode()[-3000:]
+    log = read_episode_log(root)
+    ds = _load(root, f"local/{root.name}")
+    assert ds.num_episodes == len(log) == target
+    assert [e["attempt"] for e in log] == list(range(target))
+    assert [e["seed"] for e in log] == list(range(target))
+    assert not list(tmp_path.glob(".killed.ilkit-*")), "stale work folders left behind"
+
+
+def test_parallel_workers_merge_into_one_consistent_dataset(tmp_path):
+    root = tmp_path / "par"
+    report = collect(CollectRequest(["merge", "highway"], 4, root, "local/par", workers=2, images=False, config=SHORT))
+    assert report.episodes == 4
+    ds = _load(root, "local/par")
+    log = read_episode_log(root)
+    assert ds.num_episodes == len(log) == 4
+    assert sorted(e["attempt"] for e in log) == [0, 1, 2, 3]
+    assert {e["scenario"] for e in log} == {"merge", "highway"}
+    cols = _columns(ds, ["index", "episode_index", "frame_index", "action"])
+    assert (cols["index"] == np.arange(ds.num_frames)).all()
+    lengths = np.bincount(cols["episode_index"])
+    assert lengths.tolist() == [e["length"] for e in log]
+    for ep in range(4):
+        assert (cols["frame_index"][cols["episode_index"] == ep] == np.arange(lengths[ep])).all()
+    np.testing.assert_allclose(ds.meta.stats["action"]["mean"], cols["action"].mean(0), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(ds.meta.stats["action"]["max"], cols["action"].max(0), rtol=1e-6)
+    assert not (tmp_path / ".par.ilkit-shards").exists()
+
+
+def test_unknown_scenario_lists_the_choices(tmp_path):
+    r = subprocess.run(_cli("collect", "--env", "moon", "--episodes", "1", "--root", str(tmp_path / "x")),
+                       capture_output=True, text=True)
+    assert r.returncode != 0
+    assert "moon" in r.stderr and "roundabout" in r.stderr and "intersection" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_existing_output_needs_resume(merge_dataset):
+    root, _ = merge_dataset
+    r = subprocess.run(_cli("collect", "--env", "merge", "--episodes", "1", "--root", str(root)),
+                       capture_output=True, text=True)
+    assert r.returncode != 0 and "--resume" in r.stderr and "Traceback" not in r.stderr
+    assert len(read_episode_log(root)) == 2
+
+
+def test_non_finite_episode_is_dropped_and_replaced(tmp_path, monkeypatch):
+    from ilkit.collectors import episode as episode_mod
+
+    real = episode_mod.run_episode
+    calls = []
+
+    def poisoned(env, expert, seed):
+        ep = real(env, expert, seed)
+        calls.append(seed)
+        if len(calls) == 1:
+            ep.frames[2]["observation.state"][0] = np.nan
+        return ep
+
+    monkeypatch.setattr(episode_mod, "run_episode", poisoned)
+    root = tmp_path / "nan"
+    with pytest.warns(UserWarning, match="non-finite"):
+        report = collect(CollectRequest(["merge"], 1, root, "local/nan", images=False, config=SHORT))
+    assert report.dropped == 1 and report.episodes == 1
+    log = read_episode_log(root)
+    assert [e["seed"] for e in log] == [1]
+    cols = _columns(_load(root, "local/nan"), ["observation.state"])
+    assert np.isfinite(cols["observation.state"]).all()
+
+
+def test_help_does_not_import_torch_or_lerobot():
+    code = ("import sys; from ilkit.cli import build_parser; build_parser(); "
+            "print(json.dumps([m for m in ('torch', 'lerobot', 'highway_env') if m in sys.modules]))")
+    out = subprocess.run([sys.executable, "-c", "import json; " + code], capture_output=True, text=True, check=True)
+    assert json.loads(out.stdout) == []
+    r = subprocess.run(_cli("collect", "--help"), capture_output=True, text=True, env={**os.environ})
+    assert r.returncode == 0 and "--resume" in r.stdout
