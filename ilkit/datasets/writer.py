@@ -112,8 +112,10 @@ class EpisodeWriter:
 
     def __init__(self, root: Path, repo_id: str, features: dict, fps: int, robot_type: str,
                  use_videos: bool, collection_meta: dict[str, Any]) -> None:
+        import datasets
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+        datasets.disable_progress_bars()  # one per saved episode otherwise
         self.root = Path(root)
         self.repo_id = repo_id
         self.work = self.root.parent / f".{self.root.name}.ilkit-work"

@@ -1,0 +1,116 @@
+"""Collection throughput, all measured in one run on the same scenario and seeds.
+
+    .venv/bin/python benchmarks/collect.py --env highway --episodes 6 --duration 15
+
+Rows:
+- raw: the scenario's highway-env env stepping the expert's recorded actions (nothing else);
+- features: ilkit's `DrivingEnv` stepping the same actions (adds world-frame feature extraction);
+- expert: `DrivingEnv` driven by the expert, nothing written (adds the expert's planning);
+- collect: `ilkit collect` without images, with images, and without images on 2 workers (adds LeRobot
+  writing, atomic per-episode commits and the final compaction; wall clock, start-up included).
+Prints a markdown table; ratios are relative to the raw row of the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("SVT_LOG", "1")
+
+
+def _timed(fn) -> tuple[float, int]:
+    t0 = time.perf_counter()
+    frames = fn()
+    return time.perf_counter() - t0, frames
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--env", default="highway")
+    ap.add_argument("--episodes", type=int, default=6)
+    ap.add_argument("--duration", type=float, default=15.0)
+    args = ap.parse_args()
+
+    import datasets
+
+    datasets.disable_progress_bars()
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from ilkit.collectors.collect import CollectRequest, collect
+    from ilkit.collectors.episode import run_episode
+    from ilkit.collectors.highway.ego import to_normalized
+    from ilkit.collectors.highway.env import DrivingEnv
+    from ilkit.collectors.highway.expert import Expert
+    from ilkit.datasets.writer import read_episode_log
+
+    tmp = Path(tempfile.mkdtemp(prefix="ilkit-bench-"))
+    os.environ["HF_DATASETS_CACHE"] = str(tmp / "cache")
+    cfg = {"duration": args.duration}
+    rows: list[tuple[str, float, int]] = []
+
+    def run_collect(name: str, **kw) -> Path:
+        root = tmp / name
+        t, _ = _timed(lambda: collect(CollectRequest([args.env], args.episodes, root, f"local/{name}",
+                                                     config=cfg, **kw)).frames)
+        rows.append((name, t, sum(e["length"] for e in read_episode_log(root))))
+        return root
+
+    root = run_collect("collect, no images", images=False)
+    log = read_episode_log(root)
+    ds = LeRobotDataset(f"local/{root.name}", root=root)
+    actions = np.asarray(ds.hf_dataset.with_format("numpy")["action"])
+    episode_of = np.asarray(ds.hf_dataset.with_format("numpy")["episode_index"])
+    per_episode = [actions[episode_of == i] for i in range(len(log))]
+
+    env = DrivingEnv(args.env, images=False, config=cfg)
+
+    def raw() -> int:
+        n = 0
+        for e, acts in zip(log, per_episode):
+            env.sim.reset(seed=e["seed"])
+            for a in acts:
+                env.sim.step(to_normalized(a))
+                n += 1
+        return n
+
+    def features() -> int:
+        n = 0
+        for e, acts in zip(log, per_episode):
+            env.reset(seed=e["seed"])
+            for a in acts:
+                env.step(a)
+                n += 1
+        return n
+
+    def expert() -> int:
+        ex = Expert()
+        return sum(len(run_episode(env, ex, e["seed"]).frames) for e in log)
+
+    for name, fn in (("raw highway-env", raw), ("+ features", features), ("+ expert", expert)):
+        t, n = _timed(fn)
+        rows.insert(len(rows) - 1, (name, t, n))
+    run_collect("collect, images", images=True)
+    run_collect("collect, no images, 2 workers", images=False, workers=2)
+
+    raw_fps = rows[0][2] / rows[0][1]
+    print(f"\n{args.env}: {args.episodes} episodes of <= {args.duration:.0f} s, {os.cpu_count()} cores\n")
+    print("| stage | frames | seconds | frames/s | × raw |")
+    print("|---|---|---|---|---|")
+    for name, t, n in rows:
+        print(f"| {name} | {n} | {t:.1f} | {n / t:.1f} | {n / t / raw_fps:.2f} |")
+    base = next(n / t for name, t, n in rows if name == "collect, no images")
+    two = next(n / t for name, t, n in rows if "2 workers" in name)
+    print(f"\n2-worker speed-up over 1 worker (no images): {two / base:.2f}×")
+    shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
