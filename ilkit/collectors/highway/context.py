@@ -88,19 +88,16 @@ class MapCache:
 
     def polylines_near(self, center: np.ndarray) -> dict[str, np.ndarray]:
         """The N_LANES nearest polylines: runs of up to LANE_POINTS samples within LANE_RADIUS."""
-        near = np.linalg.norm(self.all_xy - center, axis=1) <= LANE_RADIUS
+        dist = np.linalg.norm(self.all_xy - center, axis=1)
+        near = dist <= LANE_RADIUS
         chunks = []  # (min distance, lane, start, stop)
-        for li, ls in enumerate(self.lanes):
-            mask = near[self._offsets[li]:self._offsets[li + 1]]
-            if not mask.any():
-                continue
-            idx = np.flatnonzero(mask)
-            runs = np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1)
-            for run in runs:
+        for li in np.flatnonzero(np.logical_or.reduceat(near, self._offsets[:-1])):
+            lo = self._offsets[li]
+            idx = np.flatnonzero(near[lo:self._offsets[li + 1]])
+            for run in np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1):
                 for start in range(run[0], run[-1] + 1, LANE_POINTS):
                     stop = min(start + LANE_POINTS, run[-1] + 1)
-                    d = np.linalg.norm(ls.xy[start:stop] - center, axis=1).min()
-                    chunks.append((d, li, start, stop))
+                    chunks.append((dist[lo + start:lo + stop].min(), int(li), start, stop))
         chunks.sort(key=lambda c: c[0])
         chunks = chunks[:N_LANES]
         out = {

@@ -41,21 +41,32 @@ def _inside(p: np.ndarray, box: np.ndarray) -> np.ndarray:
     return np.all(cross >= 0, -1) | np.all(cross <= 0, -1)
 
 
+def _edges_cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Whether any edge of boxes a (n, 4, 2) properly crosses any edge of boxes b (n, 4, 2)."""
+    p, r = a[:, :, None, :], (np.roll(a, -1, axis=1) - a)[:, :, None, :]
+    q, s = b[:, None, :, :], (np.roll(b, -1, axis=1) - b)[:, None, :, :]
+
+    def cross(u, v):
+        return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+    denom = cross(r, s)
+    ok = np.abs(denom) > 1e-12
+    t = np.where(ok, cross(q - p, s) / np.where(ok, denom, 1.0), -1.0)
+    u = np.where(ok, cross(q - p, r) / np.where(ok, denom, 1.0), -1.0)
+    return np.any((t >= 0) & (t <= 1) & (u >= 0) & (u <= 1), axis=(1, 2))
+
+
 def box_distance(ego_box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     """Distance between one box (4, 2) and n boxes (n, 4, 2); 0 where they overlap."""
-    n = len(boxes)
-    if n == 0:
+    if len(boxes) == 0:
         return np.zeros(0)
     ego = np.broadcast_to(ego_box, boxes.shape)
-    d = np.full(n, np.inf)
+    d = np.full(len(boxes), np.inf)
     for src, dst in ((ego, boxes), (boxes, ego)):
-        for i in range(4):
-            a, b = dst[:, i], dst[:, (i + 1) % 4]
-            for j in range(4):
-                d = np.minimum(d, _point_segment_dist(src[:, j], a, b))
-    overlap = np.zeros(n, bool)
-    for j in range(4):
-        overlap |= _inside(boxes[:, j], ego) | _inside(ego[:, j], boxes)
+        a, b = dst[:, None, :, :], np.roll(dst, -1, axis=1)[:, None, :, :]  # (n, 1, 4 edges, 2)
+        d = np.minimum(d, _point_segment_dist(src[:, :, None, :], a, b).min(axis=(1, 2)))
+    overlap = (np.any(_inside(boxes, ego_box[None]), axis=-1) | np.any(_inside(ego, boxes[:, None]), axis=-1)
+               | _edges_cross(ego, boxes))
     return np.where(overlap, 0.0, d)
 
 
