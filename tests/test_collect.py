@@ -188,3 +188,21 @@ def test_help_does_not_import_torch_or_lerobot():
     assert json.loads(out.stdout) == []
     r = subprocess.run(_cli("collect", "--help"), capture_output=True, text=True, env={**os.environ})
     assert r.returncode == 0 and "--resume" in r.stdout
+
+
+def test_repeated_kills_at_random_moments_never_corrupt_the_dataset(tmp_path):
+    root = tmp_path / "stress"
+    args = ["collect", "--env", "merge", "--episodes", "40", "--no-images", "--root", str(root),
+            "--set", "duration=2", "--resume"]
+    rng = np.random.default_rng(0)
+    for round_ in range(6):
+        before = len(read_episode_log(root))
+        proc = subprocess.Popen(_cli(*args), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        _wait_for_episodes(root, before + 1, proc)
+        time.sleep(float(rng.uniform(0.0, 1.5)))
+        proc.kill()
+        proc.wait(timeout=60)
+        log = read_episode_log(root)
+        ds = _load(root, f"local/{root.name}")
+        assert ds.num_episodes == len(log) > before, f"round {round_}"
+        assert [e["attempt"] for e in log] == list(range(len(log)))
