@@ -108,7 +108,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 def cmd_viz(args: argparse.Namespace) -> int:
     from ilkit.datasets.info import DatasetError
-    from ilkit.eval.rerun_viz import log_episode
+    from ilkit.eval.rerun_viz import ViewerError, log_episode
 
     root, repo_id = dataset_arg(args.dataset)
     save = Path(args.save).expanduser() if args.save else None
@@ -116,8 +116,8 @@ def cmd_viz(args: argparse.Namespace) -> int:
         log_episode(root, repo_id, args.episode, save=save)
     except DatasetError as e:
         fail(str(e))
-    except FileNotFoundError as e:  # rr.spawn without a `rerun` viewer executable on PATH
-        fail(f"cannot start the Rerun viewer ({e}); pass --save FILE.rrd and open it with `rerun FILE.rrd`", 1)
+    except ViewerError as e:
+        fail(f"cannot start the Rerun viewer: {e}; pass --save FILE.rrd and open it with `rerun FILE.rrd`", 1)
     if save is not None:
         print(f"wrote {save}  (open with: rerun {save})")
     return 0
