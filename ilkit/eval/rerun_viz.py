@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ilkit.collectors.highway.risk import box_corners
 from ilkit.datasets.info import DatasetError, load_metadata
 from ilkit.datasets.schema import IMAGE_KEY, LAYOUTS
 
@@ -53,12 +54,8 @@ def _spawn_viewer(blueprint) -> None:
 def box_outline(x: np.ndarray, y: np.ndarray, heading: np.ndarray, length: np.ndarray,
                 width: np.ndarray) -> np.ndarray:
     """Closed rectangle outlines (N, 5, 2) of vehicles centred at (x, y) and oriented along `heading`."""
-    d = np.stack([np.cos(heading), np.sin(heading)], -1)
-    n = np.stack([-d[:, 1], d[:, 0]], -1)
-    hl, hw = (length / 2)[:, None], (width / 2)[:, None]
-    c = np.stack([x, y], -1)
-    corners = [c + hl * d + hw * n, c - hl * d + hw * n, c - hl * d - hw * n, c + hl * d - hw * n]
-    return np.stack([*corners, corners[0]], 1)
+    corners = box_corners(np.stack([x, y], -1), heading, length, width)
+    return np.concatenate([corners, corners[:, :1]], axis=1)
 
 
 def load_episode(root: Path, repo_id: str, episode: int) -> tuple[dict[str, np.ndarray], list[np.ndarray]]:
