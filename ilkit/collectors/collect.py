@@ -91,7 +91,9 @@ def _run_worker(req: CollectRequest, root: Path, quota: int, first: int, stride:
     """Collect `quota` more episodes into `root`, from attempt `first`, every `stride` attempts."""
     if quota <= 0:
         return
-    writer = _writer(root, req)
+    from ilkit.datasets.writer import BackgroundWriter
+
+    writer = BackgroundWriter(_writer(root, req), on_commit=queue.put)
     try:
         _drive(req, writer, quota, first, stride, queue)
     except BaseException:
@@ -121,8 +123,8 @@ def _drive(req: CollectRequest, writer, quota: int, first: int, stride: int, que
             writer.add_episode([flatten(f) for f in ep.frames], task=get_scenario(scenario).description, episode_meta={
                 "attempt": attempt, "scenario": scenario, "seed": seed, "env_config": env.config,
                 "expert": expert.name, "expert_version": expert.version, "outcome": ep.outcome,
-                "length": len(ep.frames), "return": ep.ret, "images": req.images})
-            queue.put(("episode", scenario, len(ep.frames), ep.outcome))
+                "length": len(ep.frames), "return": ep.ret, "images": req.images},
+                msg=("episode", scenario, len(ep.frames), ep.outcome))
             done += 1
         attempt += stride
 

@@ -159,3 +159,43 @@ class EpisodeWriter:
         if self.added and compact_files:
             compact(self.root, self.repo_id)
         shutil.rmtree(self.work, ignore_errors=True)
+
+
+class BackgroundWriter:
+    """Commits episodes on a worker thread, so the next episode simulates while LeRobot writes this one.
+
+    At most one episode is in flight: `add_episode` first waits for the previous commit. `on_commit(msg)`
+    is called from the caller's thread once an episode is committed (so progress counts committed episodes).
+    """
+
+    def __init__(self, writer: EpisodeWriter, on_commit) -> None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.writer = writer
+        self.on_commit = on_commit
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ilkit-writer")
+        self._pending = None
+
+    def add_episode(self, frames: list[dict[str, Any]], task: str, episode_meta: dict[str, Any], msg: Any) -> None:
+        self.wait()
+        self._pending = (self._pool.submit(self.writer.add_episode, frames, task, episode_meta), msg)
+
+    def wait(self) -> None:
+        if self._pending is not None:
+            future, msg = self._pending
+            self._pending = None
+            future.result()
+            self.on_commit(msg)
+
+    def close(self, compact_files: bool = True) -> None:
+        self.wait()
+        self._pool.shutdown()
+        self.writer.close(compact_files=compact_files)
+
+    def abort(self) -> None:
+        """Finish the commit in flight (a fully simulated episode is kept), then drop the work folder."""
+        try:
+            self.wait()
+        finally:
+            self._pool.shutdown()
+            self.writer.abort()
