@@ -4,7 +4,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-if ! ldconfig -p 2>/dev/null | grep -q 'libavutil\.so\.57'; then
+if ! ldconfig -p 2>/dev/null | grep 'libavutil\.so\.57' >/dev/null; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
     echo "[setup] installing FFmpeg shared libraries (apt)"
     apt-get update -qq
