@@ -1,0 +1,1 @@
+"""The shared driving feature layer: windowed loading of dataset features and policy frames."""
