@@ -32,7 +32,9 @@ class EgoAction(ContinuousAction):
     """highway-env's continuous action with the `Ego` vehicle class and ilkit's physical ranges."""
 
     def __init__(self, env, **kwargs) -> None:
-        kwargs = {k: v for k, v in kwargs.items() if k not in ("type", "acceleration_range", "steering_range")}
+        # intersection-v0's default action config disables steering ("lateral": False); ilkit always steers.
+        ignored = ("type", "acceleration_range", "steering_range", "longitudinal", "lateral")
+        kwargs = {k: v for k, v in kwargs.items() if k not in ignored}
         super().__init__(env, acceleration_range=ACCELERATION_RANGE, steering_range=STEERING_RANGE, **kwargs)
 
     @property

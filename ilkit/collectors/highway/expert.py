@@ -25,12 +25,16 @@ LaneIndex = tuple[str, str, int]
 DT = 0.25  # s, prediction step
 HORIZON = 6.0  # s
 TIMES = np.arange(1, int(HORIZON / DT) + 1) * DT
+SHIFTS = np.arange(-2, 4) * DT  # s, NPC time offsets checked against the ego: a post-encroachment margin
+NPC_DECEL_MAX = 6.0  # m/s², highway-env's IDM acceleration bound
+STOP = 2  # index of the stop-at-yield-line profile
+STOP_MARGIN = 1.0  # m between the ego's front and a yield line when stopped
 PATH_STEP = 1.0  # m between ego path samples
-DISC_OFFSETS = np.array([-1.0, 0.0, 1.0]) / 3.0  # disc centres along a vehicle, in vehicle lengths
-LAT_ACC_MAX = 2.5  # m/s², caps the speed in curves
+DISC_OFFSETS = np.array([-3.0, -1.0, 1.0, 3.0]) / 8.0  # disc centres along a vehicle, in vehicle lengths
+SMOOTH_BASE = 8  # m (integer) of path centreline smoothing
+CURVE_BASE = 10  # m (integer) over which path curvature is averaged; lane joints have heading kinks
+OVERSPEED_DECEL = 2.0  # m/s², IDM's free-road term when faster than desired (merge starts at 30 in a 20 zone)
 CURVE_DECEL = 2.0  # m/s², comfortable braking towards a curve
-LAT_SPEED_MAX = 1.0  # m/s, lateral speed command towards the planned lane
-LAT_SPEED_RATE = 1.5  # m/s² of change of that command
 KP_LATERAL = 1.0 / 0.6  # 1/s
 KP_HEADING = 1.0 / 0.25  # 1/s
 
@@ -41,15 +45,18 @@ class _Params:
     b: float  # IDM comfortable deceleration, m/s²
     headway: float  # s
     s0: float  # m, jam distance
+    lat_acc: float  # m/s², caps the speed in curves
+    lat_speed: float  # m/s, maximum lateral speed command towards the planned lane
+    lat_rate: float  # m/s², maximum rate of change of that command
     lane_changes: bool
     conflicts: bool
 
 
 _PARAMS = {
-    "highway": _Params(1.5, 3.0, 1.5, 5.0, lane_changes=True, conflicts=False),
-    "merge": _Params(1.5, 3.0, 1.5, 5.0, lane_changes=True, conflicts=True),
-    "roundabout": _Params(2.0, 3.0, 1.2, 3.0, lane_changes=False, conflicts=True),
-    "intersection": _Params(2.0, 3.0, 1.2, 3.0, lane_changes=False, conflicts=True),
+    "highway": _Params(1.5, 3.0, 1.5, 5.0, 2.5, 1.0, 1.5, lane_changes=True, conflicts=False),
+    "merge": _Params(1.5, 3.0, 1.5, 5.0, 2.5, 1.0, 1.5, lane_changes=True, conflicts=True),
+    "roundabout": _Params(3.0, 3.0, 1.2, 3.0, 4.0, 3.0, 10.0, lane_changes=False, conflicts=True),
+    "intersection": _Params(3.0, 3.0, 1.2, 3.0, 4.0, 3.0, 10.0, lane_changes=False, conflicts=True),
 }
 
 
@@ -126,20 +133,20 @@ class _Lanes:
 
 @dataclass
 class _Agent:
-    xy: np.ndarray  # (K, 2) predicted centres at TIMES
+    xy: np.ndarray  # (len(SHIFTS) + K - 1, 2) predicted centres at TIMES[0] + SHIFTS, then TIMES[1:] + SHIFTS[-1]
     psi: np.ndarray  # (K,)
     length: float
     width: float
 
 
 def _discs(xy: np.ndarray, psi: np.ndarray, length: float) -> np.ndarray:
-    """(..., 3, 2) disc centres covering a vehicle box."""
+    """(..., len(DISC_OFFSETS), 2) disc centres covering a vehicle box."""
     fwd = np.stack([np.cos(psi), np.sin(psi)], -1)
     return xy[..., None, :] + DISC_OFFSETS[:, None] * length * fwd[..., None, :]
 
 
 def _disc_radius(length: float, width: float) -> float:
-    return float(np.hypot(length / 6.0, width / 2.0))
+    return float(np.hypot(length / (2 * len(DISC_OFFSETS)), width / 2.0))
 
 
 class Expert:
@@ -152,6 +159,7 @@ class Expert:
     def reset(self, env: DrivingEnv) -> None:
         sim = env.sim
         self.params = _PARAMS[env.scenario]
+        self.road = sim.road
         self.lanes = _Lanes(sim.road.network)
         self.route = [(a, b) for a, b in sim.route]
         self.lane: LaneIndex = sim.vehicle.lane_index
@@ -171,36 +179,48 @@ class Expert:
             lane = self.lanes.network.get_lane(nxt)
 
     def _path(self, index: LaneIndex, ego, length: float) -> tuple[list, np.ndarray, np.ndarray, np.ndarray]:
+        """Traced lanes, arc lengths, positions and headings of the path from the ego along `index`.
+
+        The centreline is smoothed over SMOOTH_BASE: highway-env's lane joints have position and heading
+        kinks (up to ~4 m and ~50 degrees at roundabout exits) that no car can follow."""
         s0 = self.lanes.network.get_lane(index).local_coordinates(ego.position)[0]
         segs = self.lanes.trace(index, s0, length, self.route)
         s = np.arange(0.0, length, PATH_STEP)
-        xy, psi = self.lanes.along(segs, s)
-        return segs, s, xy, psi
+        xy, _ = self.lanes.along(segs, s)
+        w = SMOOTH_BASE // 2
+        kernel = np.ones(2 * w + 1) / (2 * w + 1)
+        padded = np.pad(xy, ((w, w), (0, 0)), mode="edge")
+        xy = np.stack([np.convolve(padded[:, j], kernel, mode="valid") for j in range(2)], -1)
+        d = np.gradient(xy, axis=0)
+        return segs, s, xy, np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
 
     # ---- control --------------------------------------------------------------------------------
     def _steer(self, ego, xy: np.ndarray, psi: np.ndarray) -> float:
         v = max(ego.speed, 1.0)
         d = ego.position - xy[0]
         lat_err = -np.sin(psi[0]) * d[0] + np.cos(psi[0]) * d[1]
-        target = float(np.clip(-KP_LATERAL * lat_err, -LAT_SPEED_MAX, LAT_SPEED_MAX))
-        step = LAT_SPEED_RATE * self.dt
+        target = float(np.clip(-KP_LATERAL * lat_err, -self.params.lat_speed, self.params.lat_speed))
+        step = self.params.lat_rate * self.dt
         self.lat_cmd = float(np.clip(target, self.lat_cmd - step, self.lat_cmd + step))
-        k = min(int(round(v * 0.1 / PATH_STEP)), len(psi) - 1)
+        k = min(int(round(v * 0.1 / PATH_STEP)), len(psi) - 4)
         heading_ref = psi[k] + np.arcsin(np.clip(self.lat_cmd / v, -1, 1))
-        rate = KP_HEADING * _wrap(heading_ref - ego.heading)
+        feedforward = v * (psi[k + 3] - psi[k]) / (3 * PATH_STEP)
+        rate = feedforward + KP_HEADING * _wrap(heading_ref - ego.heading)
         slip = np.arcsin(np.clip(ego.LENGTH / 2 / v * rate, -1, 1))
         return float(np.arctan(2 * np.tan(slip)))
 
     def _desired_speed(self, ego, s: np.ndarray, psi: np.ndarray) -> float:
         limit = self.lanes.network.get_lane(self.lane).speed_limit or 20.0
-        curvature = np.abs(np.gradient(np.unwrap(psi), s)) + 1e-6
-        v_curve = np.sqrt(LAT_ACC_MAX / curvature)
+        w = CURVE_BASE // 2
+        padded = np.pad(np.unwrap(psi), w, mode="edge")
+        curvature = np.abs(padded[2 * w:] - padded[:-2 * w]) / CURVE_BASE + 1e-6
+        v_curve = np.sqrt(self.params.lat_acc / curvature)
         dist = np.maximum(s - ego.LENGTH / 2, 0.0)
         return float(min(limit, np.min(np.sqrt(v_curve ** 2 + 2 * CURVE_DECEL * dist))))
 
     def _idm(self, v: np.ndarray | float, v0: float, gap, v_lead) -> np.ndarray:
         p = self.params
-        acc = p.a_max * (1 - (np.asarray(v) / max(v0, 0.1)) ** 4)
+        acc = np.maximum(p.a_max * (1 - (np.asarray(v) / max(v0, 0.1)) ** 4), -OVERSPEED_DECEL)
         if gap is not None:
             dv = v - v_lead
             s_star = p.s0 + np.maximum(v * p.headway + v * dv / (2 * np.sqrt(p.a_max * p.b)), 0.0)
@@ -230,52 +250,82 @@ class Expert:
         return bool(-40.0 < s_o - s_e < 0.0 and abs(r_o) < (ego.WIDTH + o.WIDTH) / 2 + 0.3
                     and abs(_wrap(o.heading - lane.heading_at(s_o))) < np.pi / 6)
 
-    def _predict(self, o) -> _Agent:
-        index = getattr(o, "target_lane_index", None) or o.lane_index
+    def _predict(self, o) -> list[_Agent]:
+        """The NPC along its route at constant speed and, if it differs, accelerating to its target speed."""
+        index = o.lane_index
+        target = getattr(o, "target_lane_index", None)
+        if target is not None and target[:2] == index[:2]:  # lane change in progress
+            index = target
         lane = self.lanes.network.get_lane(index)
         s0, r0 = lane.local_coordinates(o.position)
         v = max(o.speed, 0.0)
-        segs = self.lanes.trace(index, 0.0, s0 + v * HORIZON + 1.0, list(getattr(o, "route", None) or []))
-        xy, psi = self.lanes.along(segs, s0 + v * TIMES)
-        r = r0 * np.exp(-TIMES / 1.0)
-        xy = xy + r[:, None] * np.stack([-np.sin(psi), np.cos(psi)], -1)
-        return _Agent(xy, psi, o.LENGTH, o.WIDTH)
+        times = np.concatenate([TIMES[0] + SHIFTS, TIMES[1:] + SHIFTS[-1]])
+        arcs = [v * times]
+        v_target = getattr(o, "target_speed", v)
+        if abs(v_target - v) > 0.5 and not self._blocked(o):
+            a_max = getattr(o, "COMFORT_ACC_MAX", 3.0)
+            acc = float(np.clip(a_max * (1 - (v / max(v_target, 0.1)) ** 4), -NPC_DECEL_MAX, a_max))
+            t_end = (v_target - v) / acc
+            tc = np.clip(times, None, t_end)
+            arcs.append(v * tc + acc * tc ** 2 / 2 + v_target * (times - tc))
+        segs = self.lanes.trace(index, 0.0, s0 + max(arc[-1] for arc in arcs) + 1.0,
+                                list(getattr(o, "route", None) or []))
+        r = r0 * np.exp(-np.maximum(times, 0.0) / 1.0)
+        out = []
+        for arc in arcs:
+            xy, psi = self.lanes.along(segs, s0 + arc)
+            xy = xy + r[:, None] * np.stack([-np.sin(psi), np.cos(psi)], -1)
+            out.append(_Agent(xy, psi, o.LENGTH, o.WIDTH))
+        return out
+
+    def _blocked(self, o) -> bool:
+        """Whether a (nearly) stopped car or obstacle just ahead in its lane keeps the NPC from speeding up."""
+        front, _ = self.road.neighbour_vehicles(o, o.lane_index)
+        return front is not None and front.speed < 1.0 and np.linalg.norm(front.position - o.position) < 15.0
 
     def _yield_distance(self, segs: list) -> float | None:
-        """Path arc length of the end of the first lane ending at a junction node (merge or split)."""
+        """Path arc length where the ego enters the next junction (a node that merges or splits lanes).
+
+        None on multi-lane roads (no yielding there) and once inside a junction (no stopping there)."""
+        if self.params.lane_changes:
+            return None
         graph = self.lanes.network.graph
+
+        def junction(node: str) -> bool:
+            return sum(node in outs for outs in graph.values()) > 1 or len(graph.get(node, {})) > 1
+
         for index, off in segs:
+            if junction(index[0]):
+                return None
             end = off + self.lanes.network.get_lane(index).length
-            node = index[1]
-            in_degree = sum(node in outs for outs in graph.values())
-            if end > 0 and (in_degree > 1 or len(graph.get(node, {})) > 1):
+            if end > 0 and junction(index[1]):
                 return end
         return None
 
     # ---- profiles -------------------------------------------------------------------------------
     def _rollouts(self, ego, v_des: float, leader, stop_at: float | None):
-        """Ego arc lengths (C, K) and first accelerations (C,) of the candidate speed profiles."""
-        caps = [self.params.a_max, 0.0, None, -2.0, -4.0, -6.0]
+        """Ego arc lengths (C, K) at TIMES, first accelerations (C,) and validity of the candidate profiles.
+
+        Candidates: IDM capped at a_max, 0 (hold speed), a stop at `stop_at` by constant deceleration,
+        and IDM capped at -2, -4, -6 m/s²."""
+        caps = np.array([self.params.a_max, 0.0, self.params.a_max, -2.0, -4.0, -6.0])
+        is_stop = np.arange(len(caps)) == STOP
+        stop_gap = None if stop_at is None else stop_at - ego.LENGTH / 2 - STOP_MARGIN
         v = np.full(len(caps), ego.speed)
         pos = np.zeros(len(caps))
-        cap = np.array([c if c is not None else self.params.a_max for c in caps])
-        is_stop = np.array([c is None for c in caps])
         first = None
         out = np.empty((len(caps), len(TIMES)))
         h = DT / 2  # integration step
         for k in range(2 * len(TIMES)):
-            t = k * h
-            gap = np.full(len(caps), np.inf)
-            v_lead = np.zeros(len(caps))
-            if leader is not None:
-                gap = leader[0] + leader[1] * t - pos
-                v_lead[:] = leader[1]
-            if stop_at is not None:
-                sgap = stop_at - ego.LENGTH / 2 - 1.0 - pos
-                use = is_stop & (sgap < gap)
-                gap = np.where(use, sgap, gap)
-                v_lead = np.where(use, 0.0, v_lead)
-            acc = np.clip(np.minimum(self._idm(v, v_des, gap, v_lead), cap), *ACCELERATION_RANGE)
+            if leader is None:
+                acc = self._idm(v, v_des, None, None)
+            else:
+                acc = self._idm(v, v_des, leader[0] + leader[1] * k * h - pos, leader[1])
+            acc = np.minimum(acc, caps)
+            if stop_gap is not None:
+                brake = -v ** 2 / (2 * np.maximum(stop_gap - pos, 0.1))
+                acc = np.where(is_stop, np.minimum(acc, brake), acc)
+            acc = np.clip(acc, *ACCELERATION_RANGE)
             if first is None:
                 first = acc
             v_new = np.maximum(v + acc * h, 0.0)
@@ -283,31 +333,36 @@ class Expert:
             v = v_new
             if k % 2:
                 out[:, k // 2] = pos
-        valid = ~is_stop | (stop_at is not None and stop_at - ego.LENGTH / 2 - 1.0 > -0.5)
+        valid = ~is_stop | (stop_gap is not None and stop_gap > -0.5)
         return out, first, valid
 
     def _choose(self, ego, s_prof: np.ndarray, valid: np.ndarray, s: np.ndarray, xy, psi, agents) -> int:
+        """First valid candidate without predicted contact, else the one whose first contact is latest."""
         if not agents:
             return 0
         px = np.interp(s_prof, s, xy[:, 0])
         py = np.interp(s_prof, s, xy[:, 1])
         ph = np.interp(s_prof, s, np.unwrap(psi))
-        ego_d = _discs(np.stack([px, py], -1), ph, ego.LENGTH)  # (C, K, 3, 2)
+        ego_d = _discs(np.stack([px, py], -1), ph, ego.LENGTH)  # (C, K, D, 2)
         r_e = _disc_radius(ego.LENGTH, ego.WIDTH)
-        margin = 0.4 + 0.1 * TIMES  # (K,)
+        margin = 0.3 + 0.05 * TIMES  # (K,) m; time uncertainty is covered by SHIFTS
+        k = len(TIMES)
         first_hit = np.full(len(s_prof), np.inf)
         for a in agents:
-            ad = _discs(a.xy, a.psi, a.length)  # (K, 3, 2)
-            diff = ego_d[:, :, :, None, :] - ad[None, :, None, :, :]
-            dist = np.sqrt((diff ** 2).sum(-1)).min((-1, -2))  # (C, K)
+            ad = _discs(a.xy, a.psi, a.length)  # (S + K - 1, D, 2)
+            # the NPC at each time shift: the ego must stay out of where it is shortly before and after
+            shifted = np.stack([ad[j:j + k] for j in range(len(SHIFTS))], 1)  # (K, S, D, 2)
+            diff = ego_d[:, :, None, :, None, :] - shifted[None, :, :, None, :, :]
+            dist = np.sqrt((diff ** 2).sum(-1)).min((-1, -2, -3))  # (C, K)
             hit = dist < r_e + _disc_radius(a.length, a.width) + margin
             t_hit = np.where(hit.any(1), TIMES[np.argmax(hit, 1)], np.inf)
             first_hit = np.minimum(first_hit, t_hit)
         free = np.flatnonzero((first_hit == np.inf) & valid)
         if len(free):
             return int(free[0])
-        cand = np.where(valid, first_hit, -1.0)
-        return int(np.argmax(cand))
+        latest = np.flatnonzero(np.where(valid, first_hit, -1.0) == np.where(valid, first_hit, -1.0).max())
+        committed = not valid[STOP]  # past the yield line: do not stop inside the conflict zone
+        return int(latest[0] if committed else latest[-1])
 
     # ---- lane changes ---------------------------------------------------------------------------
     def _lane_change(self, ego, others, v_des: float) -> None:
@@ -317,14 +372,14 @@ class Expert:
         if abs(lane.local_coordinates(ego.position)[1]) > 0.5 or self.lane_change_timer > 0:
             return
 
-        def accel(index: LaneIndex) -> tuple[float, float]:
+        def accel(index: LaneIndex) -> float:
             _, s, xy, psi = self._path(index, ego, 150.0)
             near = self._on_path(ego, others, xy, psi, s)
             if near:
-                return float(self._idm(ego.speed, v_des, near[0][0], near[0][1].speed)), near[0][0]
-            return float(self._idm(ego.speed, v_des, None, None)), np.inf
+                return float(self._idm(ego.speed, v_des, near[0][0], near[0][1].speed))
+            return float(self._idm(ego.speed, v_des, None, None))
 
-        a_now, _ = accel(self.lane)
+        a_now = accel(self.lane)
         best, best_gain = None, 0.4
         for j in (i - 1, i + 1):
             if not 0 <= j < len(net.graph[a][b]) or net.get_lane((a, b, j)).forbidden:
@@ -333,9 +388,9 @@ class Expert:
             s_e = target.local_coordinates(ego.position)[0]
             if not self._gap_safe(ego, others, target, (a, b, j), s_e):
                 continue
-            a_new, gap = accel((a, b, j))
+            a_new = accel((a, b, j))
             gain = a_new - a_now + (0.1 if j > i else 0.0)
-            if gap > 15.0 and gain > best_gain:
+            if gain > best_gain:
                 best, best_gain = (a, b, j), gain
         if best is not None:
             self.lane = best
@@ -355,7 +410,7 @@ class Expert:
                 if self._idm(o.speed, max(o.target_speed if hasattr(o, "target_speed") else o.speed, 1.0),
                              g, ego.speed) < -2.0:
                     return False
-            elif gap - (ego.LENGTH + o.LENGTH) / 2 < max(8.0, 0.8 * ego.speed) or o.speed < ego.speed - 8:
+            elif gap - (ego.LENGTH + o.LENGTH) / 2 < max(5.0, 0.5 * ego.speed + 2.0 * max(ego.speed - o.speed, 0.0)):
                 return False
         return True
 
@@ -377,15 +432,15 @@ class Expert:
         steer = self._steer(ego, xy, psi)
 
         near = self._on_path(ego, others, xy, psi, s)
-        if ego.lane_index != self.lane:
+        if self.params.lane_changes and ego.lane_index[:2] == self.lane[:2] and ego.lane_index != self.lane:
             _, s2, xy2, psi2 = self._path(ego.lane_index, ego, length)
             near = sorted(near + self._on_path(ego, others, xy2, psi2, s2), key=lambda g: g[0])
         leader = (near[0][0], max(near[0][1].speed, 0.0)) if near else None
         if self.params.conflicts:
             on_path = {id(o) for _, o in near}
-            agents = [self._predict(o) for o in sim.road.vehicles
+            agents = [a for o in sim.road.vehicles
                       if o is not ego and id(o) not in on_path and not self._is_follower(ego, o)
-                      and np.linalg.norm(o.position - ego.position) < radius]
+                      and np.linalg.norm(o.position - ego.position) < radius for a in self._predict(o)]
             prof, first, valid = self._rollouts(ego, v_des, leader, self._yield_distance(segs))
             acc = float(first[self._choose(ego, prof, valid, s, xy, psi, agents)])
         else:

@@ -186,7 +186,8 @@ SCENARIOS: dict[str, ScenarioSpec] = {
         ),
         ScenarioSpec(
             "merge", MergeScenario,
-            {**_CLOCK, "duration": 20},
+            # 340 m to the goal under a 20 m/s limit behind 20 m/s traffic needs ~20-21 s; 20 s timed out.
+            {**_CLOCK, "duration": 25},
             "2-lane road with an on-ramp merging in; goal past the merge (x = 370 m).",
         ),
         ScenarioSpec(
