@@ -206,3 +206,12 @@ def test_repeated_kills_at_random_moments_never_corrupt_the_dataset(tmp_path):
         ds = _load(root, f"local/{root.name}")
         assert ds.num_episodes == len(log) > before, f"round {round_}"
         assert [e["attempt"] for e in log] == list(range(len(log)))
+
+
+def test_repo_id_alone_writes_under_lerobot_home():
+    home = Path(os.environ["HF_LEROBOT_HOME"])
+    r = subprocess.run(_cli("collect", "--env", "merge", "--episodes", "1", "--no-images",
+                            "--repo-id", "local/at-home", "--set", "duration=2"), capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "frames/s" in r.stdout and "expert success" in r.stdout
+    assert _load(home / "local" / "at-home", "local/at-home").num_episodes == 1
