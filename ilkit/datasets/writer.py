@@ -112,10 +112,12 @@ class EpisodeWriter:
 
     def __init__(self, root: Path, repo_id: str, features: dict, fps: int, robot_type: str,
                  use_videos: bool, collection_meta: dict[str, Any]) -> None:
+        import av.logging
         import datasets
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
         datasets.disable_progress_bars()  # one per saved episode otherwise
+        av.logging.set_level(av.logging.ERROR)  # libav's per-file "moving the moov atom" notices
         self.root = Path(root)
         self.repo_id = repo_id
         self.work = self.root.parent / f".{self.root.name}.ilkit-work"
