@@ -138,6 +138,50 @@ def cmd_push(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_eval(args: argparse.Namespace) -> int:
+    from ilkit.eval.evaluate import EvalRequest, run_eval
+    from ilkit.eval.policies import CheckpointError, FeatureMismatchError
+
+    if args.env is None and args.dataset is None:
+        fail(f"give --env ({', '.join(SCENARIO_NAMES)}) or --dataset ROOT")
+    if args.env is not None and args.env not in SCENARIO_NAMES:
+        fail(f"unknown scenario {args.env!r}; choose from: {', '.join(SCENARIO_NAMES)}")
+    if args.episodes is not None and args.episodes < 1:
+        fail("--episodes must be >= 1")
+    if not args.policy_path and not args.expert_row:
+        fail("nothing to evaluate: give --policy-path CKPT [CKPT ...] and/or --expert-row")
+    request = EvalRequest(args.env, Path(args.output).expanduser(), list(args.policy_path),
+                          args.episodes if args.dataset or args.episodes else 10, args.seed,
+                          dataset_arg(args.dataset) if args.dataset else None, args.expert_row, args.device,
+                          parse_overrides(args.set), comfort_smoothing=args.comfort_smoothing)
+    try:
+        result = run_eval(request)
+    except (CheckpointError, FeatureMismatchError, ValueError) as e:
+        fail(str(e))
+    print((request.output / "results.md").read_text())
+    print(f"wrote {request.output}/{{metrics.json, results.md, trajectories.png, metrics.png, rollouts.rrd}} "
+          f"({len(result['scenes'])} scenes)")
+    return 0
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from ilkit.policies.train import POLICY_TYPES, TrainError, train
+
+    if args.policy not in POLICY_TYPES:
+        fail(f"unknown policy {args.policy!r}; choose from: {', '.join(POLICY_TYPES)}")
+    if args.steps < 1 or args.batch_size < 1:
+        fail("--steps and --batch-size must be >= 1")
+    root, repo_id = dataset_arg(args.dataset)
+    try:
+        last = train(args.policy, root, repo_id, args.steps, Path(args.output).expanduser().resolve(),
+                     seed=args.seed, batch_size=args.batch_size, resume=args.resume, loader=args.loader,
+                     save_freq=args.save_freq, device=args.device)
+    except TrainError as e:
+        fail(str(e))
+    print(f"policy: {last}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="ilkit", description="Dataset-centric offline imitation learning on LeRobot.")
     p.add_argument("--version", action="version", version=f"ilkit {__version__}")
@@ -171,6 +215,37 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--repo-id", required=True, help="target Hub dataset repo, user/name")
     u.add_argument("--private", action="store_true", help="create the repo as private")
     u.set_defaults(func=cmd_push)
+
+    t = sub.add_parser("train", help="train a policy (bc, bc_perturb) with LeRobot's training loop")
+    t.add_argument("--policy", required=True, help="policy type: bc or bc_perturb")
+    t.add_argument("--dataset", required=True, help="dataset folder, or repo id under HF_LEROBOT_HOME")
+    t.add_argument("--steps", type=int, required=True, help="total optimiser steps (a resumed run continues to it)")
+    t.add_argument("--output", required=True, help="run folder (must not exist unless --resume)")
+    t.add_argument("--seed", type=int, default=1000, help="seed of initialisation and data order (default 1000)")
+    t.add_argument("--batch-size", type=int, default=64, help="batch size (default 64)")
+    t.add_argument("--resume", action="store_true", help="continue the run in --output from its last checkpoint")
+    t.add_argument("--save-freq", type=int, default=0, help="checkpoint every N steps (default: only the last)")
+    t.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    t.add_argument("--loader", choices=("vector", "lerobot"), default="vector",
+                   help="vector: ilkit's in-memory windows (fast, default); lerobot: LeRobot's delta_timestamps")
+    t.set_defaults(func=cmd_train)
+
+    e = sub.add_parser("eval", help="closed-loop evaluation of policy checkpoints (metrics, table, plots, .rrd)")
+    e.add_argument("--policy-path", nargs="*", default=[], metavar="CKPT",
+                   help="checkpoint(s): pretrained_model folder or training output dir; LABEL=PATH names the row; "
+                        "several with one label are training runs of one method")
+    e.add_argument("--env", help=f"scenario: {', '.join(SCENARIO_NAMES)} (with --dataset: filter its episodes)")
+    e.add_argument("--episodes", type=int, help="number of scenes (default 10; with --dataset: all)")
+    e.add_argument("--seed", type=int, default=0, help="seed of the first scene; scene i uses seed+i")
+    e.add_argument("--output", required=True, help="output folder")
+    e.add_argument("--dataset", help="replay this dataset's scenes (scenario, seed, env config per episode)")
+    e.add_argument("--expert-row", action="store_true", help="also evaluate the privileged expert as a row")
+    e.add_argument("--device", default="cpu", help="torch device for the policies (default cpu)")
+    e.add_argument("--comfort-smoothing", type=int, default=0, metavar="N",
+                   help="moving-average window (frames) before differentiating for the comfort check (default 0)")
+    e.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a highway-env config entry for seed scenes, e.g. --set duration=10")
+    e.set_defaults(func=cmd_eval)
     return p
 
 
