@@ -4,10 +4,15 @@
   lateral-speed command so lane changes stay comfortable; curvature ahead caps the desired speed.
 - Longitudinal: IDM towards the desired speed behind the nearest vehicle along the ego's path.
 - Lane changes (multi-lane roads): MOBIL-like incentive and safety test with privileged NPC intentions.
-- Conflicts (urban and merge): every NPC is predicted along its known route at constant speed; a few IDM
-  speed profiles of the ego (free, speed-capped, stop at the next yield line, braking) are rolled out
-  along its path and the most progressive one without predicted contact over HORIZON is executed.
-  Stopping inside a conflict zone is never conflict-free, so a committed ego keeps going.
+- Conflicts (urban and merge): every NPC is predicted along its known route, at constant speed and
+  accelerating to its target speed, queueing behind stopped vehicles on its route; crashed NPCs stay put
+  and NPCs that highway-env's regulation (`road/regulation.py`) holds for the ego are predicted to stop.
+  A few IDM speed profiles of the ego (free, hold speed, stop at the junction entry, braking) are rolled
+  out along its path and the most progressive one without predicted contact over HORIZON is executed;
+  if none is contact-free, the one with the smallest time-discounted clearance shortfall.
+- Junctions: before the entry only profiles that stop before it, clear the junction or still move
+  briskly are allowed, so the ego never creeps in and ends up slow inside the conflict zone; past the
+  entry it no longer considers stopping at it.
 """
 
 from __future__ import annotations
@@ -16,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from highway_env.road.lane import StraightLane
+from highway_env.road.regulation import RegulatedRoad
+from highway_env.vehicle.kinematics import Vehicle
 
 from ilkit.collectors.highway.ego import ACCELERATION_RANGE, STEERING_RANGE
 from ilkit.collectors.highway.env import DrivingEnv
@@ -26,9 +33,16 @@ DT = 0.25  # s, prediction step
 HORIZON = 6.0  # s
 TIMES = np.arange(1, int(HORIZON / DT) + 1) * DT
 SHIFTS = np.arange(-2, 4) * DT  # s, NPC time offsets checked against the ego: a post-encroachment margin
+STOPPED_SPEED = 1.0  # m/s; NPCs queue behind vehicles slower than this
+QUEUE_LATERAL = 2.5  # m, how far off an NPC's lane centre a stopped vehicle still holds it up
+QUEUE_GAP = 1.0  # m, the least bumper gap at which an NPC stops behind a stopped vehicle
+YIELD_CREEP = 2.0  # m a yielding NPC may move between two regulation periods
 NPC_DECEL_MAX = 6.0  # m/s², highway-env's IDM acceleration bound
 STOP = 2  # index of the stop-at-yield-line profile
 STOP_MARGIN = 1.0  # m between the ego's front and a yield line when stopped
+STOP_DECEL = 2.5  # m/s², the braking with which the ego stops at a junction entry
+COMMIT_SPEED = 4.0  # m/s, the least end speed of a profile that enters a junction without clearing it
+DISCOUNT = 0.5  # m/s, how much a predicted clearance shortfall is forgiven per second ahead
 PATH_STEP = 1.0  # m between ego path samples
 DISC_OFFSETS = np.array([-3.0, -1.0, 1.0, 3.0]) / 8.0  # disc centres along a vehicle, in vehicle lengths
 SMOOTH_BASE = 8  # m (integer) of path centreline smoothing
@@ -151,7 +165,7 @@ def _disc_radius(length: float, width: float) -> float:
 
 class Expert:
     name: str = "ilkit-privileged-expert"
-    version: str = "1"
+    version: str = "2"
 
     def __init__(self) -> None:
         self.planned_lane_id: int | None = None
@@ -250,8 +264,13 @@ class Expert:
         return bool(-40.0 < s_o - s_e < 0.0 and abs(r_o) < (ego.WIDTH + o.WIDTH) / 2 + 0.3
                     and abs(_wrap(o.heading - lane.heading_at(s_o))) < np.pi / 6)
 
-    def _predict(self, o) -> list[_Agent]:
-        """The NPC along its route at constant speed and, if it differs, accelerating to its target speed."""
+    def _predict(self, o, stopped: list, ego) -> list[_Agent]:
+        """The NPC along its route at constant speed and, if it differs, accelerating to its target speed;
+        either way it stops behind the first `stopped` vehicle on its route (IDM queues behind it). Crashed
+        NPCs stay where they are.
+
+        An NPC that is yielding and that highway-env's regulation makes yield to the ego is predicted to
+        stop: it is held again every regulation period while its path conflicts with the ego's."""
         index = o.lane_index
         target = getattr(o, "target_lane_index", None)
         if target is not None and target[:2] == index[:2]:  # lane change in progress
@@ -262,29 +281,46 @@ class Expert:
         times = np.concatenate([TIMES[0] + SHIFTS, TIMES[1:] + SHIFTS[-1]])
         arcs = [v * times]
         v_target = getattr(o, "target_speed", v)
-        if abs(v_target - v) > 0.5 and not self._blocked(o):
+        if o.crashed:  # highway-env freezes crashed vehicles
+            arcs = [0.0 * times]
+        elif getattr(o, "is_yielding", False) and RegulatedRoad.respect_priorities(ego, o) is o:
+            arcs = [np.minimum(arcs[0], v ** 2 / (2 * NPC_DECEL_MAX) + YIELD_CREEP)]
+        elif abs(v_target - v) > 0.5:
             a_max = getattr(o, "COMFORT_ACC_MAX", 3.0)
             acc = float(np.clip(a_max * (1 - (v / max(v_target, 0.1)) ** 4), -NPC_DECEL_MAX, a_max))
             t_end = (v_target - v) / acc
             tc = np.clip(times, None, t_end)
             arcs.append(v * tc + acc * tc ** 2 / 2 + v_target * (times - tc))
-        segs = self.lanes.trace(index, 0.0, s0 + max(arc[-1] for arc in arcs) + 1.0,
-                                list(getattr(o, "route", None) or []))
+        reach = max(arc[-1] for arc in arcs) + 1.0
+        segs = self.lanes.trace(index, 0.0, s0 + reach, list(getattr(o, "route", None) or []))
+        room = self._room(o, segs, s0, reach, stopped)
         r = r0 * np.exp(-np.maximum(times, 0.0) / 1.0)
         out = []
         for arc in arcs:
-            xy, psi = self.lanes.along(segs, s0 + arc)
+            xy, psi = self.lanes.along(segs, s0 + np.minimum(arc, room))
             xy = xy + r[:, None] * np.stack([-np.sin(psi), np.cos(psi)], -1)
             out.append(_Agent(xy, psi, o.LENGTH, o.WIDTH))
         return out
 
-    def _blocked(self, o) -> bool:
-        """Whether a (nearly) stopped car or obstacle just ahead in its lane keeps the NPC from speeding up."""
-        front, _ = self.road.neighbour_vehicles(o, o.lane_index)
-        return front is not None and front.speed < 1.0 and np.linalg.norm(front.position - o.position) < 15.0
+    def _room(self, o, segs: list, s0: float, reach: float, stopped: list) -> float:
+        """How far the NPC can move along its traced lanes before it reaches a stopped vehicle on them."""
+        others = [b for b in stopped if b is not o]
+        if not others:
+            return np.inf
+        u = s0 + np.arange(0.0, reach + PATH_STEP, PATH_STEP)
+        xy, psi = self.lanes.along(segs, u)
+        room = np.inf
+        for b in others:
+            d = b.position - xy
+            k = int(np.argmin(np.einsum("ij,ij->i", d, d)))
+            lat = -np.sin(psi[k]) * d[k, 0] + np.cos(psi[k]) * d[k, 1]
+            if 0 < k < len(u) - 1 and abs(lat) < QUEUE_LATERAL:
+                room = min(room, u[k] - s0 - (o.LENGTH + b.LENGTH) / 2 - QUEUE_GAP)
+        return max(room, 0.0)
 
-    def _yield_distance(self, segs: list) -> float | None:
-        """Path arc length where the ego enters the next junction (a node that merges or splits lanes).
+    def _junction(self, segs: list) -> tuple[float, float] | None:
+        """Path arc lengths where the ego enters and leaves the next junction (a node that merges or splits
+        lanes; it is left at the end of the lane that starts there).
 
         None on multi-lane roads (no yielding there) and once inside a junction (no stopping there)."""
         if self.params.lane_changes:
@@ -294,23 +330,29 @@ class Expert:
         def junction(node: str) -> bool:
             return sum(node in outs for outs in graph.values()) > 1 or len(graph.get(node, {})) > 1
 
-        for index, off in segs:
+        for k, (index, off) in enumerate(segs):
             if junction(index[0]):
                 return None
             end = off + self.lanes.network.get_lane(index).length
             if end > 0 and junction(index[1]):
-                return end
+                if k + 1 == len(segs):
+                    return end, np.inf
+                nxt, nxt_off = segs[k + 1]
+                return end, nxt_off + self.lanes.network.get_lane(nxt).length
         return None
 
     # ---- profiles -------------------------------------------------------------------------------
-    def _rollouts(self, ego, v_des: float, leader, stop_at: float | None):
+    def _rollouts(self, ego, v_des: float, leader, junction: tuple[float, float] | None):
         """Ego arc lengths (C, K) at TIMES, first accelerations (C,) and validity of the candidate profiles.
 
-        Candidates: IDM capped at a_max, 0 (hold speed), a stop at `stop_at` by constant deceleration,
-        and IDM capped at -2, -4, -6 m/s²."""
+        Candidates: IDM capped at a_max, 0 (hold speed), a stop at the junction entry (IDM until braking at
+        STOP_DECEL is needed, so the ego arrives late and keeps the option to go), and IDM capped at -2, -4,
+        -6 m/s². While the ego's front is before the entry, a profile is valid only if it stops before the
+        entry, clears the junction within HORIZON or is still moving briskly at its end: creeping into a
+        junction would leave the ego slow inside the conflict zone. Past the entry, stopping there is not."""
         caps = np.array([self.params.a_max, 0.0, self.params.a_max, -2.0, -4.0, -6.0])
         is_stop = np.arange(len(caps)) == STOP
-        stop_gap = None if stop_at is None else stop_at - ego.LENGTH / 2 - STOP_MARGIN
+        entry = None if junction is None else junction[0] - ego.LENGTH / 2  # ego front to the entry
         v = np.full(len(caps), ego.speed)
         pos = np.zeros(len(caps))
         first = None
@@ -322,9 +364,10 @@ class Expert:
             else:
                 acc = self._idm(v, v_des, leader[0] + leader[1] * k * h - pos, leader[1])
             acc = np.minimum(acc, caps)
-            if stop_gap is not None:
-                brake = -v ** 2 / (2 * np.maximum(stop_gap - pos, 0.1))
-                acc = np.where(is_stop, np.minimum(acc, brake), acc)
+            if entry is not None:
+                room = entry - STOP_MARGIN - pos
+                brake = np.where(room > 0.1, -v ** 2 / (2 * np.maximum(room, 0.1)), -v / h)
+                acc = np.where(is_stop & (brake <= -STOP_DECEL), np.minimum(acc, brake), acc)
             acc = np.clip(acc, *ACCELERATION_RANGE)
             if first is None:
                 first = acc
@@ -333,13 +376,16 @@ class Expert:
             v = v_new
             if k % 2:
                 out[:, k // 2] = pos
-        valid = ~is_stop | (stop_gap is not None and stop_gap > -0.5)
-        return out, first, valid
+        if entry is None or entry < 0:
+            return out, first, ~is_stop
+        valid = (pos <= entry) | (pos >= junction[1] + ego.LENGTH / 2) | (v >= COMMIT_SPEED)
+        return out, first, valid if valid.any() else ~is_stop
 
     def _choose(self, ego, s_prof: np.ndarray, valid: np.ndarray, s: np.ndarray, xy, psi, agents) -> int:
-        """First valid candidate without predicted contact, else the one whose first contact is latest."""
+        """The first valid candidate without predicted contact, else the valid one whose clearance
+        shortfall, discounted by how far ahead it occurs, is smallest."""
         if not agents:
-            return 0
+            return int(np.flatnonzero(valid)[0])
         px = np.interp(s_prof, s, xy[:, 0])
         py = np.interp(s_prof, s, xy[:, 1])
         ph = np.interp(s_prof, s, np.unwrap(psi))
@@ -347,22 +393,19 @@ class Expert:
         r_e = _disc_radius(ego.LENGTH, ego.WIDTH)
         margin = 0.3 + 0.05 * TIMES  # (K,) m; time uncertainty is covered by SHIFTS
         k = len(TIMES)
-        first_hit = np.full(len(s_prof), np.inf)
+        clearance = np.full(s_prof.shape, np.inf)  # (C, K) m beyond the required distance
         for a in agents:
             ad = _discs(a.xy, a.psi, a.length)  # (S + K - 1, D, 2)
             # the NPC at each time shift: the ego must stay out of where it is shortly before and after
             shifted = np.stack([ad[j:j + k] for j in range(len(SHIFTS))], 1)  # (K, S, D, 2)
             diff = ego_d[:, :, None, :, None, :] - shifted[None, :, :, None, :, :]
             dist = np.sqrt((diff ** 2).sum(-1)).min((-1, -2, -3))  # (C, K)
-            hit = dist < r_e + _disc_radius(a.length, a.width) + margin
-            t_hit = np.where(hit.any(1), TIMES[np.argmax(hit, 1)], np.inf)
-            first_hit = np.minimum(first_hit, t_hit)
-        free = np.flatnonzero((first_hit == np.inf) & valid)
+            clearance = np.minimum(clearance, dist - r_e - _disc_radius(a.length, a.width) - margin)
+        free = np.flatnonzero((clearance >= 0).all(1) & valid)
         if len(free):
             return int(free[0])
-        latest = np.flatnonzero(np.where(valid, first_hit, -1.0) == np.where(valid, first_hit, -1.0).max())
-        committed = not valid[STOP]  # past the yield line: do not stop inside the conflict zone
-        return int(latest[0] if committed else latest[-1])
+        score = np.where(valid, np.minimum(clearance + DISCOUNT * TIMES, 0.0).min(1), -np.inf)
+        return int(np.argmax(score))
 
     # ---- lane changes ---------------------------------------------------------------------------
     def _lane_change(self, ego, others, v_des: float) -> None:
@@ -438,10 +481,10 @@ class Expert:
         leader = (near[0][0], max(near[0][1].speed, 0.0)) if near else None
         if self.params.conflicts:
             on_path = {id(o) for _, o in near}
-            agents = [a for o in sim.road.vehicles
-                      if o is not ego and id(o) not in on_path and not self._is_follower(ego, o)
-                      and np.linalg.norm(o.position - ego.position) < radius for a in self._predict(o)]
-            prof, first, valid = self._rollouts(ego, v_des, leader, self._yield_distance(segs))
+            stopped = [o for o in others if o.speed < STOPPED_SPEED]
+            agents = [a for o in others if isinstance(o, Vehicle) and id(o) not in on_path
+                      and not self._is_follower(ego, o) for a in self._predict(o, stopped, ego)]
+            prof, first, valid = self._rollouts(ego, v_des, leader, self._junction(segs))
             acc = float(first[self._choose(ego, prof, valid, s, xy, psi, agents)])
         else:
             acc = float(self._idm(ego.speed, v_des, *(leader if leader else (None, None))))
