@@ -10,6 +10,10 @@
   A few IDM speed profiles of the ego (free, hold speed, stop at the junction entry, braking) are rolled
   out along its path and the most progressive one without predicted contact over HORIZON is executed;
   if none is contact-free, the one with the smallest time-discounted clearance shortfall.
+- Static NPCs (single-lane scenarios): crashed NPCs, and NPCs stopped behind them (highway-env's own
+  front-vehicle search), are predicted exactly where they are. If static NPCs ahead overlap the path, it
+  is shifted laterally by up to 1.5 m where an exact box check clears them all by WRECK_CLEARANCE; the
+  conflict check then ignores their predicted positions that stay where the box check covers them.
 - Junctions: before the entry only profiles that stop before it, clear the junction or still move
   briskly are allowed, so the ego never creeps in and ends up slow inside the conflict zone; past the
   entry it no longer considers stopping at it.
@@ -51,6 +55,11 @@ OVERSPEED_DECEL = 2.0  # m/s², IDM's free-road term when faster than desired (m
 CURVE_DECEL = 2.0  # m/s², comfortable braking towards a curve
 KP_LATERAL = 1.0 / 0.6  # 1/s
 KP_HEADING = 1.0 / 0.25  # 1/s
+WRECK_OFFSETS = (0.0,) + tuple(x for k in range(1, 7) for x in (-0.25 * k, 0.25 * k))  # m, path shifts tried
+STUCK_GAP = 15.0  # m, centre distance within which an NPC stopped behind a stuck vehicle counts as stuck
+WRECK_STILL = 0.3  # m; predicted positions of a passed static this close to where it is are left out
+WRECK_RANGE = 40.0  # m of path ahead checked for static NPCs
+WRECK_CLEARANCE = 0.5  # m, the least exact box clearance to a static NPC that a shifted path must keep
 
 
 @dataclass(frozen=True)
@@ -165,7 +174,7 @@ def _disc_radius(length: float, width: float) -> float:
 
 class Expert:
     name: str = "ilkit-privileged-expert"
-    version: str = "2"
+    version: str = "3"
 
     def __init__(self) -> None:
         self.planned_lane_id: int | None = None
@@ -181,6 +190,7 @@ class Expert:
         self.lane_change_timer = 0.0
         self.dt = env.dt
         self.planned_lane_id = self.lane[2]
+        self.offset = 0.0
 
     # ---- lanes and path -------------------------------------------------------------------------
     def _advance_lane(self, ego) -> None:
@@ -207,6 +217,51 @@ class Expert:
         xy = np.stack([np.convolve(padded[:, j], kernel, mode="valid") for j in range(2)], -1)
         d = np.gradient(xy, axis=0)
         return segs, s, xy, np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+
+    def _wreck_offset(self, ego, others, s: np.ndarray, xy: np.ndarray, psi: np.ndarray) -> tuple[float, list]:
+        """Lateral path shift (m) that passes the static NPCs ahead (crashed or stuck behind a wreck, and not
+        leading along the path) with WRECK_CLEARANCE of exact box clearance, and the statics it passes: the current
+        shift kept while it still does, else the smallest one that does; 0 when none does (the ego waits).
+
+        highway-env freezes crashed vehicles, so wrecks in a junction, and the NPCs queued behind them,
+        block it for good; many leave a gap within the lane that a shifted path can use. The conservative
+        disc cover of the conflict check cannot see such gaps."""
+        statics = [o for o in others if isinstance(o, Vehicle)
+                   and np.linalg.norm(o.position - ego.position) < WRECK_RANGE + 10.0 and self._stuck(o, ego)]
+        m = s <= WRECK_RANGE
+        if not statics or not m.any():
+            return 0.0, []
+        normal = np.stack([-np.sin(psi[m]), np.cos(psi[m])], -1)
+        fwd = np.stack([np.cos(psi[m]), np.sin(psi[m])], -1)
+        u = np.arange(-ego.LENGTH / 2, ego.LENGTH / 2 + 1e-6, 0.25)
+        w = np.arange(-ego.WIDTH / 2, ego.WIDTH / 2 + 1e-6, 0.25)
+        outline = np.concatenate([np.stack([u, np.full_like(u, sg * ego.WIDTH / 2)], -1) for sg in (-1, 1)]
+                                 + [np.stack([np.full_like(w, sg * ego.LENGTH / 2), w], -1) for sg in (-1, 1)])
+
+        def clearance(off: float) -> np.ndarray:
+            """Exact clearance (0 when overlapping) of each static to the ego's box along the shifted path."""
+            centre = xy[m] + off * normal
+            pts = (centre[:, None] + outline[None, :, :1] * fwd[:, None] + outline[None, :, 1:] * normal[:, None])
+            pts = pts.reshape(-1, 2)
+            out = []
+            for o in statics:
+                c, sn = np.cos(o.heading), np.sin(o.heading)
+                d = pts - o.position
+                lx, ly = d[:, 0] * c + d[:, 1] * sn, -d[:, 0] * sn + d[:, 1] * c
+                ex_ = np.maximum(np.abs(lx) - o.LENGTH / 2, 0.0)
+                ey = np.maximum(np.abs(ly) - o.WIDTH / 2, 0.0)
+                out.append(float(np.hypot(ex_, ey).min()))
+            return np.array(out)
+
+        base = clearance(0.0)
+        if (base >= WRECK_CLEARANCE).all():
+            return 0.0, []
+        candidates = ([self.offset] if self.offset else []) + list(WRECK_OFFSETS[1:])
+        for off in candidates:
+            cl = clearance(off)
+            if (cl >= WRECK_CLEARANCE).all():
+                return off, statics
+        return 0.0, []
 
     # ---- control --------------------------------------------------------------------------------
     def _steer(self, ego, xy: np.ndarray, psi: np.ndarray) -> float:
@@ -281,9 +336,9 @@ class Expert:
         times = np.concatenate([TIMES[0] + SHIFTS, TIMES[1:] + SHIFTS[-1]])
         arcs = [v * times]
         v_target = getattr(o, "target_speed", v)
-        if o.crashed:  # highway-env freezes crashed vehicles
-            arcs = [0.0 * times]
-        elif getattr(o, "is_yielding", False) and RegulatedRoad.respect_priorities(ego, o) is o:
+        if o.crashed or self._stuck(o, ego):  # highway-env freezes crashed vehicles: exactly where they are
+            return [_Agent(np.tile(o.position, (len(times), 1)), np.full(len(times), o.heading), o.LENGTH, o.WIDTH)]
+        if getattr(o, "is_yielding", False) and RegulatedRoad.respect_priorities(ego, o) is o:
             arcs = [np.minimum(arcs[0], v ** 2 / (2 * NPC_DECEL_MAX) + YIELD_CREEP)]
         elif abs(v_target - v) > 0.5:
             a_max = getattr(o, "COMFORT_ACC_MAX", 3.0)
@@ -301,6 +356,19 @@ class Expert:
             xy = xy + r[:, None] * np.stack([-np.sin(psi), np.cos(psi)], -1)
             out.append(_Agent(xy, psi, o.LENGTH, o.WIDTH))
         return out
+
+    def _stuck(self, o, ego, depth: int = 3) -> bool:
+        """Whether the NPC is stopped for good: crashed, or stopped behind (highway-env's own front-vehicle
+        search, which its IDM brakes for) a vehicle stopped for good. Single-lane scenarios only: there
+        NPCs cannot change lanes around it."""
+        if o.crashed:
+            return True
+        if self.params.lane_changes or depth == 0 or abs(o.speed) >= STOPPED_SPEED or not hasattr(o, "route"):
+            return False
+        front, _ = self.road.neighbour_vehicles(o, o.lane_index)
+        if front is None or front is ego or np.linalg.norm(front.position - o.position) > STUCK_GAP:
+            return False
+        return self._stuck(front, ego, depth - 1)
 
     def _room(self, o, segs: list, s0: float, reach: float, stopped: list) -> float:
         """How far the NPC can move along its traced lanes before it reaches a stopped vehicle on them."""
@@ -340,6 +408,13 @@ class Expert:
                 nxt, nxt_off = segs[k + 1]
                 return end, nxt_off + self.lanes.network.get_lane(nxt).length
         return None
+
+    @staticmethod
+    def _unpin(a: _Agent, o) -> _Agent:
+        """The prediction without the samples where a passed static NPC is still (nearly) where it is now:
+        the shifted path clears those by the exact box check, which the disc cover overestimates."""
+        still = np.linalg.norm(a.xy - o.position, axis=1) < WRECK_STILL
+        return _Agent(np.where(still[:, None], 1e6, a.xy), a.psi, a.length, a.width)
 
     # ---- profiles -------------------------------------------------------------------------------
     def _rollouts(self, ego, v_des: float, leader, junction: tuple[float, float] | None):
@@ -472,9 +547,16 @@ class Expert:
         if self.params.lane_changes:
             self._lane_change(ego, others, v_des)
             segs, s, xy, psi = self._path(self.lane, ego, length)
+        near = self._on_path(ego, others, xy, psi, s)
+        passed = []
+        if not self.params.lane_changes:
+            leaders = {id(o) for _, o in near}
+            self.offset, passed = self._wreck_offset(ego, [o for o in others if id(o) not in leaders], s, xy, psi)
+            if self.offset:
+                xy = xy + self.offset * np.stack([-np.sin(psi), np.cos(psi)], -1)
+                near = self._on_path(ego, others, xy, psi, s)
         steer = self._steer(ego, xy, psi)
 
-        near = self._on_path(ego, others, xy, psi, s)
         if self.params.lane_changes and ego.lane_index[:2] == self.lane[:2] and ego.lane_index != self.lane:
             _, s2, xy2, psi2 = self._path(ego.lane_index, ego, length)
             near = sorted(near + self._on_path(ego, others, xy2, psi2, s2), key=lambda g: g[0])
@@ -482,7 +564,9 @@ class Expert:
         if self.params.conflicts:
             on_path = {id(o) for _, o in near}
             stopped = [o for o in others if o.speed < STOPPED_SPEED]
-            agents = [a for o in others if isinstance(o, Vehicle) and id(o) not in on_path
+            passed_ids = {id(o) for o in passed}
+            agents = [a if id(o) not in passed_ids else self._unpin(a, o)
+                      for o in others if isinstance(o, Vehicle) and id(o) not in on_path
                       and not self._is_follower(ego, o) for a in self._predict(o, stopped, ego)]
             prof, first, valid = self._rollouts(ego, v_des, leader, self._junction(segs))
             acc = float(first[self._choose(ego, prof, valid, s, xy, psi, agents)])

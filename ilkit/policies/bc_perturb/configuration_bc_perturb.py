@@ -1,6 +1,6 @@
 """`BCPerturbConfig` (`--policy.type=bc_perturb`): BC trained with ego-pose perturbation and corrective labels.
 
-The baseline of /work/shared/specs/ccil.md section 9 ("BC-perturb: vectorized open-loop planner with ego
+The baseline of ../shared/specs/ccil.md section 9 ("BC-perturb: vectorized open-loop planner with ego
 history and perturbation") and section 11 ("BC ... with and without perturbation or DART noise"). The
 model, features, normalisation and plugin mechanics are BC's (`ilkit.policies.bc.configuration_bc`); only
 training differs, by the recipe of `ilkit.policies.bc_perturb.modeling_bc_perturb.perturb_batch`.

@@ -1,7 +1,7 @@
 """`BCPerturbPolicy`: BC's model trained on perturbed ego poses with corrective action labels.
 
 Recipe (`perturb_batch`), after the l5kit/ChauffeurNet trajectory perturbation named by the spec
-(/work/shared/specs/ccil.md sections 9 and 11: "BC-perturb: ... ego history and perturbation"; "BC ... with
+(../shared/specs/ccil.md sections 9 and 11: "BC-perturb: ... ego history and perturbation"; "BC ... with
 and without perturbation or DART noise"), adapted to a policy that outputs actions instead of poses:
 
 1. With probability `perturb_prob` per sample, draw a lateral offset e ~ N(0, lateral_sigma^2) clipped to
