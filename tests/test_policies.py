@@ -135,11 +135,12 @@ def test_select_action_closed_loop(dataset):
     assert not policy._states
 
 
-def test_cli_train_and_resume(dataset, tmp_path, capsys):
+@pytest.mark.parametrize("policy_type", ["bc", "bc_perturb"])
+def test_cli_train_and_resume(dataset, tmp_path, capsys, policy_type):
     from ilkit.cli import main
 
     out = tmp_path / "run"
-    assert main(["train", "--policy", "bc", "--dataset", str(dataset), "--steps", "20", "--output", str(out),
+    assert main(["train", "--policy", policy_type, "--dataset", str(dataset), "--steps", "20", "--output", str(out),
                  "--batch-size", "8"]) == 0
     model = out / "checkpoints" / "last" / "pretrained_model"
     names = {p.name for p in model.iterdir()}
@@ -147,9 +148,9 @@ def test_cli_train_and_resume(dataset, tmp_path, capsys):
     assert any(n.startswith("policy_preprocessor") for n in names)
     assert any(n.startswith("policy_postprocessor") for n in names)
     with pytest.raises(SystemExit) as e:  # output exists without --resume
-        main(["train", "--policy", "bc", "--dataset", str(dataset), "--steps", "20", "--output", str(out)])
+        main(["train", "--policy", policy_type, "--dataset", str(dataset), "--steps", "20", "--output", str(out)])
     assert e.value.code == 2 and "--resume" in capsys.readouterr().err
-    assert main(["train", "--policy", "bc", "--dataset", str(dataset), "--steps", "30", "--output", str(out),
+    assert main(["train", "--policy", policy_type, "--dataset", str(dataset), "--steps", "30", "--output", str(out),
                  "--resume"]) == 0
     assert (out / "checkpoints" / "000030").is_dir()
     assert (out / "checkpoints" / "last").resolve().name == "000030"
@@ -175,9 +176,10 @@ def test_missing_features_error(tmp_path, capsys):
     assert e.value.code == 2 and "observation.agents" in err and "observation.command" in err
 
 
-def test_stock_lerobot_train(dataset, tmp_path):
+@pytest.mark.parametrize("policy_type", ["bc", "bc_perturb"])
+def test_stock_lerobot_train(dataset, tmp_path, policy_type):
     out = tmp_path / "stock"
-    cmd = [str(LEROBOT_TRAIN), "--policy.type=bc_perturb", f"--dataset.repo_id={REPO}", f"--dataset.root={dataset}",
+    cmd = [str(LEROBOT_TRAIN), f"--policy.type={policy_type}", f"--dataset.repo_id={REPO}", f"--dataset.root={dataset}",
            "--policy.device=cpu", "--policy.push_to_hub=false", "--steps=10", "--batch_size=4", "--num_workers=0",
            "--wandb.enable=false", f"--output_dir={out}", "--policy.discover_packages_path=ilkit.policies"]
     proc = subprocess.run(cmd, capture_output=True, text=True, env=os.environ.copy(), timeout=300)
