@@ -81,3 +81,10 @@ def test_intersection_command_matches_the_route_turn(seed):
         env.step(np.array([0.0, ego.steering_control(ego.lane_index)], np.float32))
     assert expected in commands
     assert commands <= {expected, "follow_lane"}
+
+
+def test_cli_scenario_list_matches_the_registry():
+    from ilkit.cli import SCENARIO_NAMES
+    from ilkit.collectors.highway.scenarios import SCENARIOS
+
+    assert tuple(SCENARIOS) == SCENARIO_NAMES
