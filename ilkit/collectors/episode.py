@@ -9,8 +9,6 @@ import numpy as np
 
 from ilkit.collectors.highway.risk import risk_score
 
-OUTCOMES = ("success", "collision", "offroad", "timeout")
-
 
 @dataclass
 class Episode:

@@ -135,10 +135,6 @@ class EpisodeWriter:
                                            video_files_size_in_mb=_ONE_EPISODE_PER_FILE_MB)
         self.added = 0
 
-    @property
-    def num_episodes(self) -> int:
-        return self.ds.meta.total_episodes
-
     def add_episode(self, frames: list[dict[str, Any]], task: str, episode_meta: dict[str, Any]) -> None:
         for frame in frames:
             self.ds.add_frame({**frame, "task": task})

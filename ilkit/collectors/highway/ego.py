@@ -48,8 +48,3 @@ def to_normalized(action: np.ndarray) -> np.ndarray:
     hi = np.array([ACCELERATION_RANGE[1], STEERING_RANGE[1]])
     return (2.0 * (np.asarray(action, dtype=np.float64) - lo) / (hi - lo)) - 1.0
 
-
-def clip_physical(action: np.ndarray) -> np.ndarray:
-    lo = np.array([ACCELERATION_RANGE[0], STEERING_RANGE[0]])
-    hi = np.array([ACCELERATION_RANGE[1], STEERING_RANGE[1]])
-    return np.clip(action, lo, hi)

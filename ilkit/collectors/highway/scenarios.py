@@ -54,8 +54,6 @@ class Goal:
 class ScenarioMixin:
     """Adds ilkit's goal, route, termination and info to a highway-env env. See the module docstring."""
 
-    ilkit_destinations: tuple[str, ...] = ()
-
     def define_spaces(self) -> None:
         super().define_spaces()
         self.observation_type = _NoObservation(self)
