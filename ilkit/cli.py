@@ -175,11 +175,22 @@ def cmd_train(args: argparse.Namespace) -> int:
     try:
         last = train(args.policy, root, repo_id, args.steps, Path(args.output).expanduser().resolve(),
                      seed=args.seed, batch_size=args.batch_size, resume=args.resume, loader=args.loader,
-                     save_freq=args.save_freq, device=args.device)
+                     save_freq=args.save_freq, device=args.device, policy_overrides=parse_overrides(args.set))
     except TrainError as e:
         fail(str(e))
-    print(f"policy: {last}")
+    print(f"policy: {last}  ({count_parameters(last):,} parameters)")
     return 0
+
+
+def count_parameters(checkpoint: Path) -> int:
+    """Number of parameters in a checkpoint's model.safetensors (read from the header only)."""
+    import json
+    import math
+    import struct
+
+    with open(checkpoint / "model.safetensors", "rb") as f:
+        header = json.loads(f.read(struct.unpack("<Q", f.read(8))[0]))
+    return sum(math.prod(v["shape"]) for k, v in header.items() if k != "__metadata__")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -216,8 +227,8 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--private", action="store_true", help="create the repo as private")
     u.set_defaults(func=cmd_push)
 
-    t = sub.add_parser("train", help="train a policy (bc, bc_perturb) with LeRobot's training loop")
-    t.add_argument("--policy", required=True, help="policy type: bc or bc_perturb")
+    t = sub.add_parser("train", help="train a policy (bc, bc_perturb, ccil) with LeRobot's training loop")
+    t.add_argument("--policy", required=True, help="policy type: bc, bc_perturb or ccil")
     t.add_argument("--dataset", required=True, help="dataset folder, or repo id under HF_LEROBOT_HOME")
     t.add_argument("--steps", type=int, required=True, help="total optimiser steps (a resumed run continues to it)")
     t.add_argument("--output", required=True, help="run folder (must not exist unless --resume)")
@@ -228,6 +239,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--device", default="cpu", help="torch device (default cpu)")
     t.add_argument("--loader", choices=("vector", "lerobot"), default="vector",
                    help="vector: ilkit's in-memory windows (fast, default); lerobot: LeRobot's delta_timestamps")
+    t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a policy config field, e.g. --set sigma=0 --set temporal=mlp (ccil ablations)")
     t.set_defaults(func=cmd_train)
 
     e = sub.add_parser("eval", help="closed-loop evaluation of policy checkpoints (metrics, table, plots, .rrd)")

@@ -12,12 +12,13 @@ path (`loader="lerobot"`, every observation.* key windowed, images decoded) stay
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from contextlib import ExitStack
 from pathlib import Path
 from unittest import mock
 
-POLICY_TYPES = ("bc", "bc_perturb")
+POLICY_TYPES = ("bc", "bc_perturb", "ccil")
 
 
 class TrainError(Exception):
@@ -27,6 +28,7 @@ class TrainError(Exception):
 def _register_policies() -> None:
     import ilkit.policies.bc  # noqa: F401  (registers "bc")
     import ilkit.policies.bc_perturb  # noqa: F401  (registers "bc_perturb")
+    import ilkit.policies.ccil  # noqa: F401  (registers "ccil")
 
 
 class TrainingWindows:
@@ -76,8 +78,16 @@ def build_config(policy_type: str, root: Path, repo_id: str, steps: int, output:
     from lerobot.configs.default import DatasetConfig, WandBConfig
     from lerobot.configs.train import TrainPipelineConfig
 
-    policy = PreTrainedConfig.get_choice_class(policy_type)(device=device, push_to_hub=False,
-                                                           **(policy_overrides or {}))
+    cfg_cls = PreTrainedConfig.get_choice_class(policy_type)
+    overrides = dict(policy_overrides or {})
+    known = {f.name for f in dataclasses.fields(cfg_cls)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise TrainError(f"the {policy_type} policy has no config field {', '.join(unknown)}")
+    try:
+        policy = cfg_cls(device=device, push_to_hub=False, **overrides)
+    except (TypeError, ValueError) as e:
+        raise TrainError(f"bad {policy_type} policy setting: {e}") from None
     return TrainPipelineConfig(
         dataset=DatasetConfig(repo_id=repo_id, root=str(root)),
         policy=policy,
