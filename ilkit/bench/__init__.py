@@ -1,0 +1,1 @@
+"""Benchmarks that reproduce papers' experiments (`ilkit bench ...`)."""
