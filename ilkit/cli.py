@@ -182,6 +182,32 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench(args: argparse.Namespace) -> int:
+    output = Path(args.output).expanduser().resolve()
+    if args.name == "ccil-toy":
+        from ilkit.bench.ccil_toy import run_toy
+
+        try:
+            run_toy(output, inits=args.inits, steps=args.steps if args.steps is not None else 10_000, seed=args.seed)
+        except ValueError as e:
+            fail(str(e))
+        print((output / "toy_results.md").read_text())
+        print(f"wrote {output}/{{fig6.png, toy_results.json, toy_results.md}}")
+        return 0
+    from ilkit.bench.ccil import SIZES, BenchRequest, run_bench
+    from ilkit.policies.train import TrainError
+
+    if args.size not in SIZES:
+        fail(f"unknown --size {args.size!r}; choose from: {', '.join(SIZES)}")
+    try:
+        run_bench(BenchRequest(output, args.size, dataset_arg(args.dataset) if args.dataset else None, args.device))
+    except (TrainError, ValueError) as e:
+        fail(str(e))
+    print((output / "ccil_tables.md").read_text())
+    print(f"wrote {output}/{{ccil_tables.md, ccil_results.json, eval-*/, runs/}}")
+    return 0
+
+
 def count_parameters(checkpoint: Path) -> int:
     """Number of parameters in a checkpoint's model.safetensors (read from the header only)."""
     import json
@@ -259,6 +285,16 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a highway-env config entry for seed scenes, e.g. --set duration=10")
     e.set_defaults(func=cmd_eval)
+    b = sub.add_parser("bench", help="reproduce a paper's experiment: ccil-toy (Fig. 6), ccil (Tables I, II, IV)")
+    b.add_argument("name", choices=("ccil-toy", "ccil"), help="which benchmark")
+    b.add_argument("--output", required=True, help="output folder (ccil: re-running it reuses finished runs)")
+    b.add_argument("--size", default="small", help="ccil: small (CPU, default), full (the GPU protocol)")
+    b.add_argument("--dataset", help="ccil: use this dataset instead of collecting one")
+    b.add_argument("--device", default="cpu", help="ccil: torch device (default cpu)")
+    b.add_argument("--inits", type=int, default=100, help="ccil-toy: random initialisations per method (default 100)")
+    b.add_argument("--steps", type=int, help="ccil-toy: training steps (default 10000)")
+    b.add_argument("--seed", type=int, default=0, help="ccil-toy: seed (default 0)")
+    b.set_defaults(func=cmd_bench)
     return p
 
 

@@ -368,10 +368,9 @@ class CCILPolicy(PreTrainedPolicy):
         return pred, frame
 
     @torch.no_grad()
-    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
-        """World-frame waypoints (1, horizon, 3): the prediction, LQR-smoothed from the true ego state
-        unless `use_lqr` is off."""
-        pred, frame = self.predict_poses(batch)
+    def finish_chunk(self, pred: Tensor, frame: Frame, batch: dict[str, Tensor]) -> Tensor:
+        """World-frame waypoints (1, horizon, 3) from `predict_poses`' output: LQR-smoothed from the true ego
+        state unless `use_lqr` is off."""
         poses = pred[0].double().cpu().numpy()
         state = batch[STATE_KEY].reshape(-1)[-11:].double().cpu().numpy()
         heading = float(frame.heading.reshape(-1)[0])
@@ -384,6 +383,12 @@ class CCILPolicy(PreTrainedPolicy):
         xy, yaw, _ = from_frame(torch.from_numpy(poses[:, :2]), torch.from_numpy(poses[:, 2]),
                                 Frame(frame.origin.reshape(2).cpu(), frame.heading.reshape(()).cpu()))
         return torch.cat([xy, yaw[:, None]], -1).float()[None].to(batch[STATE_KEY].device)
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """World-frame waypoints (1, horizon, 3) for the current observation (updates the history)."""
+        pred, frame = self.predict_poses(batch)
+        return self.finish_chunk(pred, frame, batch)
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
