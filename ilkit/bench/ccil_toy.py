@@ -66,6 +66,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from ilkit.policies.features import frames
+from ilkit.policies.features.frames import wrap_angle
+
 METHODS = ("bc", "bc_perturb", "ccil")
 LABELS = {"bc": "BC", "bc_perturb": "BC-perturb", "ccil": "CCIL"}
 # A closed-loop policy: a batch of flat inputs (n, in) -> flat outputs (n, out), float32.
@@ -96,24 +99,15 @@ class ToyConfig:
     chunk_steps: int = 10  # training steps whose samples are drawn at once (small: stays in cache)
 
 
-# ---- geometry (float64 tensors; points (..., 2), poses (..., 3) = x, y, yaw) ---------------------------
-def wrap_angle(a: torch.Tensor) -> torch.Tensor:
-    """Angles wrapped to [-pi, pi)."""
-    return torch.remainder(a + math.pi, 2 * math.pi) - math.pi
-
-
+# ---- geometry: the shared frame layer on float64 tensors; points (..., 2), poses (..., 3) = x, y, yaw
 def to_frame(points: torch.Tensor, origin: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
     """World points (..., 2) in the frame with origin `origin` (..., 2) and x-axis at `angle` (...)."""
-    d = points - origin
-    c, s = torch.cos(angle), torch.sin(angle)
-    return torch.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], dim=-1)
+    return frames.to_frame(points, None, frames.Frame(origin, angle))[0]
 
 
 def from_frame(points: torch.Tensor, origin: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
     """Inverse of `to_frame`: frame points (..., 2) back to the world."""
-    c, s = torch.cos(angle), torch.sin(angle)
-    x, y = points[..., 0], points[..., 1]
-    return origin + torch.stack([c * x - s * y, s * x + c * y], dim=-1)
+    return frames.from_frame(points, None, frames.Frame(origin, angle))[0]
 
 
 def frame_relative(poses: torch.Tensor, origin: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
