@@ -200,7 +200,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.size not in SIZES:
         fail(f"unknown --size {args.size!r}; choose from: {', '.join(SIZES)}")
     try:
-        run_bench(BenchRequest(output, args.size, dataset_arg(args.dataset) if args.dataset else None, args.device))
+        ablations = None
+        if args.ablations is not None:
+            from ilkit.bench.ccil import ABLATIONS
+
+            ablations = tuple(ABLATIONS) if args.ablations == "all" else \
+                tuple(r.strip() for r in args.ablations.split(",") if r.strip())
+        run_bench(BenchRequest(output, args.size, dataset_arg(args.dataset) if args.dataset else None, args.device,
+                               ablations=ablations))
     except (TrainError, ValueError) as e:
         fail(str(e))
     print((output / "ccil_tables.md").read_text())
@@ -291,6 +298,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--size", default="small", help="ccil: small (CPU, default), full (the GPU protocol)")
     b.add_argument("--dataset", help="ccil: use this dataset instead of collecting one")
     b.add_argument("--device", default="cpu", help="ccil: torch device (default cpu)")
+    b.add_argument("--ablations", help="ccil: Table II rows to run, comma-separated labels or 'all' "
+                                       "(default: the size's; e.g. 'std=0,std=1,w/o auxiliary')")
     b.add_argument("--inits", type=int, default=100, help="ccil-toy: random initialisations per method (default 100)")
     b.add_argument("--steps", type=int, help="ccil-toy: training steps (default 10000)")
     b.add_argument("--seed", type=int, default=0, help="ccil-toy: seed (default 0)")

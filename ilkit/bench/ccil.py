@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -86,6 +86,7 @@ class BenchRequest:
     dataset: tuple[Path, str] | None = None
     device: str = "cpu"
     env_config: dict[str, Any] | None = None  # highway-env overrides for collection and evaluation (tests)
+    ablations: tuple[str, ...] | None = None  # Table II rows to run (default: the size's)
 
 
 def _dataset(req: BenchRequest, size: BenchSize) -> tuple[Path, str]:
@@ -278,6 +279,11 @@ def run_bench(req: BenchRequest) -> dict[str, Any]:
     if req.size not in SIZES:
         raise ValueError(f"unknown size {req.size!r}; choose from {', '.join(SIZES)}")
     size = SIZES[req.size]
+    if req.ablations is not None:
+        unknown = [r for r in req.ablations if r not in ABLATIONS]
+        if unknown:
+            raise ValueError(f"unknown ablation row(s) {unknown}; choose from: {', '.join(ABLATIONS)}")
+        size = replace(size, ablations=tuple(req.ablations))
     req.output.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     data = _dataset(req, size)
@@ -290,7 +296,7 @@ def run_bench(req: BenchRequest) -> dict[str, Any]:
     t4, d4 = runtime(runs, req)
     wall = {"data_and_training_s": t_train - t0, "evaluation_s": t_eval - t_train,
             "total_s": time.perf_counter() - t0}
-    header = (f"size `{req.size}`: {size.episodes} expert episodes ({', '.join(SCENARIOS)}), {size.train_seeds} training "
+    header = (f"size `{req.size}`{' with the ablation rows asked for' if req.ablations is not None else ''}: {size.episodes} expert episodes ({', '.join(SCENARIOS)}), {size.train_seeds} training "
               f"seeds (BC {size.bc_steps} steps x {size.bc_batch}, CCIL {size.ccil_steps} steps x {size.ccil_batch}), "
               f"{size.eval_scenes} unseen scenes per scenario (seeds {EVAL_SEED}..), reactive traffic; mean ± std over "
               f"training seeds; wall time {wall['total_s'] / 60:.1f} min")
