@@ -215,6 +215,35 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_import(args: argparse.Namespace) -> int:
+    from ilkit.datasets.mcap.config import McapInputError, load_config
+    from ilkit.datasets.mcap.importer import import_mcap
+
+    if args.workers < 1:
+        fail("--workers must be >= 1")
+    root, repo_id = resolve_dataset(args.root, args.repo_id)
+    try:
+        report = import_mcap(Path(args.source).expanduser(), load_config(Path(args.config).expanduser()), root,
+                             repo_id, workers=args.workers, skip_bad=args.skip_bad)
+    except McapInputError as e:
+        fail(str(e))
+    print(report.summary())
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from ilkit.datasets.info import DatasetError
+    from ilkit.datasets.mcap.exporter import export_mcap
+
+    root, repo_id = dataset_arg(args.dataset)
+    try:
+        written = export_mcap(root, repo_id, args.episode, Path(args.output).expanduser())
+    except (DatasetError, ValueError) as e:
+        fail(str(e))
+    print("wrote " + ", ".join(str(p) for p in written))
+    return 0
+
+
 def count_parameters(checkpoint: Path) -> int:
     """Number of parameters in a checkpoint's model.safetensors (read from the header only)."""
     import json
@@ -304,6 +333,23 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--steps", type=int, help="ccil-toy: training steps (default 10000)")
     b.add_argument("--seed", type=int, default=0, help="ccil-toy: seed (default 0)")
     b.set_defaults(func=cmd_bench)
+
+    m = sub.add_parser("import", help="import robot logs (MCAP: ROS 2 CDR, Foxglove protobuf/JSON) as a dataset")
+    m.add_argument("format", choices=("mcap",), help="log format")
+    m.add_argument("source", help="an .mcap file, or a folder of them (one or more episodes per file)")
+    m.add_argument("--config", required=True, help="YAML mapping of topics to features (docs/MCAP.md)")
+    m.add_argument("--root", required=True, help="new dataset folder (must not exist)")
+    m.add_argument("--repo-id", help="dataset repo id (default: local/<root folder name>)")
+    m.add_argument("--workers", type=int, default=1, help="processes reading files in parallel (default 1)")
+    m.add_argument("--skip-bad", action="store_true", help="skip (and list) bad files instead of failing")
+    m.set_defaults(func=cmd_import)
+
+    x = sub.add_parser("export", help="export dataset episodes as MCAP with Foxglove schemas")
+    x.add_argument("format", choices=("mcap",), help="output format")
+    x.add_argument("dataset", help="dataset folder, or repo id under HF_LEROBOT_HOME")
+    x.add_argument("--episode", type=int, required=True, help="episode index")
+    x.add_argument("--output", required=True, help="output .mcap file (a matching import config is written beside it)")
+    x.set_defaults(func=cmd_export)
     return p
 
 
