@@ -71,9 +71,12 @@ def ego_at(t: float) -> tuple[float, float, float]:
 
 
 def agent_at(i: int, t: float) -> tuple[float, float, float, float, float]:
-    """Known pose and world velocity (x, y, yaw, vx, vy) of agent i: ahead of the ego, slower, offset sideways."""
+    """Known pose and world velocity (x, y, yaw, vx, vy) of agent i: 8(i+1) m ahead of the ego, slower, odd ones
+    3 m to the side."""
     v = SPEED - 2.0 - i
-    x0, y0 = ORIGIN[0] + 8.0 * (i + 1), ORIGIN[1] + 3.0 * (i % 2)
+    ahead, side = 8.0 * (i + 1), 3.0 * (i % 2)
+    x0 = ORIGIN[0] + ahead * math.cos(THETA) - side * math.sin(THETA)
+    y0 = ORIGIN[1] + ahead * math.sin(THETA) + side * math.cos(THETA)
     return x0 + v * t * math.cos(THETA), y0 + v * t * math.sin(THETA), THETA, v * math.cos(THETA), v * math.sin(THETA)
 
 

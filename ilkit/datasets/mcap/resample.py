@@ -68,11 +68,16 @@ def _grid(lo: int, hi: int, streams: dict[str, Stream], cfg: ImportConfig,
           counts: SampleCounts) -> tuple[np.ndarray, np.ndarray]:
     """Frame instants in [lo, hi] and whether each is valid (reference grid: a reference message near the tick)."""
     period = 1e9 / cfg.fps
+    if cfg.grid == "reference":  # anchor the ticks on the segment's first reference message
+        ref = streams[cfg.reference].stamps
+        first = np.searchsorted(ref, lo)
+        if first == len(ref) or ref[first] > hi:
+            return np.zeros(0, np.int64), np.zeros(0, bool)
+        lo = int(ref[first])
     n = int(np.floor((hi - lo) / period + 1e-9)) + 1
     ticks = lo + np.round(np.arange(n) * period).astype(np.int64)
     if cfg.grid == "uniform":
         return ticks, np.ones(n, bool)
-    ref = streams[cfg.reference].stamps
     i = np.clip(np.searchsorted(ref, ticks), 1, len(ref) - 1)
     nearest = np.where(np.abs(ref[i - 1] - ticks) <= np.abs(ref[i] - ticks), ref[i - 1], ref[i])
     ok = np.abs(nearest - ticks) <= cfg.tolerance * 1e9
