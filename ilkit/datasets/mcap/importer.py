@@ -147,7 +147,7 @@ def import_mcap(source: Path, cfg: ImportConfig, root: Path, repo_id: str, worke
         if writer is None:
             raise McapInputError(f"{source}: no episode to import: every frame was stale or missing "
                                  f"({', '.join(f'{k} {v}' for k, v in report.counts.items()) or 'no data'})")
-        writer.close()
+        writer.close(compact_files=report.episodes > 1)  # one episode is already one file per kind
         stage.rename(root)
     except BaseException:
         if writer is not None:
