@@ -227,6 +227,9 @@ def cmd_import(args: argparse.Namespace) -> int:
                              repo_id, workers=args.workers, skip_bad=args.skip_bad)
     except McapInputError as e:
         fail(str(e))
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: nothing written to {root}", file=sys.stderr)
+        return 130
     print(report.summary())
     return 0
 

@@ -167,6 +167,7 @@ def test_out_of_order_and_duplicate_stamps(tmp_path):
     ("absent", "topic /nothere .* is absent"),
     ("empty", "empty log"),
     ("wrongtype", "topic /odom: message type is 'nav_msgs/msg/Odometry', config expects"),
+    ("nofield", "topic /action: message has no field 'throttle'"),
 ])
 def test_bad_input_exits_2_and_writes_nothing(tmp_path, capsys, fault, match):
     path = tmp_path / f"{fault}.mcap"
@@ -183,6 +184,10 @@ def test_bad_input_exits_2_and_writes_nothing(tmp_path, capsys, fault, match):
         data["features"].append({"key": "observation.c", "topic": "/nothere", "field": "x"})
     elif fault == "empty":
         L.write_foxglove_json(path, seconds=-1)
+    elif fault == "nofield":
+        L.write_foxglove_json(path)
+        data = {**FOXGLOVE, "features": [*FOXGLOVE["features"],
+                                         {"key": "a", "topic": "/action", "field": "throttle", "feeds": "action"}]}
     elif fault == "wrongtype":
         L.write_ros2(path)
         data["features"][0]["type"] = "geometry_msgs/msg/PoseStamped"
@@ -230,6 +235,9 @@ def test_import_ros2_stock_lerobot_loads(logs, tmp_path):
                  "--root", str(root)]) == 0
     ds = LeRobotDataset("local/ros2", root=root)
     assert ds.meta.total_episodes == 1 and len(ds) == 30
+    windows = LeRobotDataset("local/ros2", root=root, delta_timestamps={"observation.state": [-0.2, -0.1, 0.0]})
+    item = windows[1]  # LeRobot's timestamp checks and window queries accept the imported timestamps
+    assert item["observation.state"].shape == (3, 11) and item["observation.state_is_pad"].tolist() == [True, False, False]
     table = ds.hf_dataset.with_format("numpy")
     np.testing.assert_allclose(np.asarray(table["timestamp"]), np.arange(30) / 10, atol=1e-6)
     state = np.asarray(table["observation.state"])
@@ -262,16 +270,22 @@ def test_directory_with_workers(tmp_path, capsys):
 
     log = read_episode_log(root)
     assert [Path(e["source"]).name for e in log] == ["a.mcap", "b.mcap", "b.mcap"] and [e["segment"] for e in log] == [0, 0, 1]
-    # one bad file fails the whole import and leaves nothing; --skip-bad skips it
-    L.truncate(L.write_ros2(logs / "c.mcap", sensors=False), 0.5)
+
+
+def test_directory_bad_file_leaves_nothing(tmp_path, capsys):
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    L.write_ros2(logs / "a.mcap", sensors=False, seconds=1.0)
+    L.truncate(L.write_ros2(logs / "b.mcap", sensors=False), 0.5)  # after a.mcap's episode is written
+    config = _yaml(tmp_path, {"fps": 10, "features": ROS2["features"][:2]})
     with pytest.raises(SystemExit) as e:
-        main(["import", "mcap", str(logs), "--config", str(tmp_path / "map.yaml"), "--root", str(tmp_path / "ds2"),
-              "--workers", "2"])
-    assert e.value.code == 2 and "c.mcap" in capsys.readouterr().err
-    assert not any(p.name.startswith((".ds2", "ds2")) for p in tmp_path.iterdir())
-    assert main(["import", "mcap", str(logs), "--config", str(tmp_path / "map.yaml"), "--root", str(tmp_path / "ds3"),
+        main(["import", "mcap", str(logs), "--config", str(config), "--root", str(tmp_path / "ds")])
+    assert e.value.code == 2 and "b.mcap" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["logs", "map.yaml"]  # no dataset, no staging folder
+    assert main(["import", "mcap", str(logs), "--config", str(config), "--root", str(tmp_path / "ds"),
                  "--skip-bad"]) == 0
-    assert "skipped: " in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "imported 1 episodes" in out and "skipped: " in out and "b.mcap" in out
 
 
 @pytest.fixture(scope="module")
@@ -287,6 +301,9 @@ def test_round_trip_collected_episode(collected, tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     out = tmp_path / "ep0.mcap"
+    with pytest.raises(SystemExit) as e:
+        main(["export", "mcap", str(collected), "--episode", "5", "--output", str(out)])
+    assert e.value.code == 2 and not out.exists()
     assert main(["export", "mcap", str(collected), "--episode", "0", "--output", str(out)]) == 0
     assert out.with_suffix(".yaml").exists()
     root = tmp_path / "back"
@@ -294,6 +311,7 @@ def test_round_trip_collected_episode(collected, tmp_path):
     a = LeRobotDataset("local/merge", root=collected).hf_dataset.with_format("numpy")
     b = LeRobotDataset("local/back", root=root).hf_dataset.with_format("numpy")
     assert len(a) == len(b) == 30
+    assert np.asarray(a["observation.agents_mask"]).sum() > 100  # the episode has agents with histories
 
     def col(t, k):
         return np.asarray(t[k])

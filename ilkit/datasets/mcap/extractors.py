@@ -235,23 +235,20 @@ class FieldExtractor:
         return np.array(values)
 
 
-# name -> (factory(options) -> callable, value size or None (images, agents), schema names it accepts)
-EXTRACTORS: dict[str, tuple[Callable[[dict], Callable[[Any], Any]], Callable[[dict], int | None], tuple[str, ...]]] = {
-    "odometry": (lambda o: odometry, lambda o: 5, ("nav_msgs/Odometry",)),
-    "foxglove_odometry": (lambda o: foxglove_odometry, lambda o: 5, ("foxglove.Odometry",)),
-    "pose_stamped": (lambda o: pose_stamped, lambda o: 5, ("geometry_msgs/PoseStamped",)),
-    "pose_in_frame": (lambda o: pose_stamped, lambda o: 5, ("foxglove.PoseInFrame",)),
-    "twist": (lambda o: twist, lambda o: 2, ("geometry_msgs/Twist",)),
-    "twist_stamped": (lambda o: twist_stamped, lambda o: 6, ("geometry_msgs/TwistStamped",)),
-    "imu": (lambda o: imu, lambda o: 7, ("sensor_msgs/Imu",)),
-    "laser_scan": (lambda o: LaserScanExtractor(int(o.get("beams", 360))), lambda o: int(o.get("beams", 360)),
-                   ("sensor_msgs/LaserScan",)),
-    "point_cloud": (lambda o: PointCloudExtractor(int(o.get("points", 256))), lambda o: 3 * int(o.get("points", 256)),
-                    ("sensor_msgs/PointCloud2",)),
-    "image": (lambda o: image, lambda o: None, ("sensor_msgs/Image",)),
-    "compressed_image": (lambda o: compressed_image, lambda o: None,
-                         ("sensor_msgs/CompressedImage", "foxglove.CompressedImage")),
-    "scene_update": (lambda o: scene_update, lambda o: None, ("foxglove.SceneUpdate", "foxglove_msgs/SceneUpdate")),
+# name -> (factory(options) -> callable(message), the schema names it reads)
+EXTRACTORS: dict[str, tuple[Callable[[dict], Callable[[Any], Any]], tuple[str, ...]]] = {
+    "odometry": (lambda o: odometry, ("nav_msgs/Odometry",)),
+    "foxglove_odometry": (lambda o: foxglove_odometry, ("foxglove.Odometry",)),
+    "pose_stamped": (lambda o: pose_stamped, ("geometry_msgs/PoseStamped",)),
+    "pose_in_frame": (lambda o: pose_stamped, ("foxglove.PoseInFrame",)),
+    "twist": (lambda o: twist, ("geometry_msgs/Twist",)),
+    "twist_stamped": (lambda o: twist_stamped, ("geometry_msgs/TwistStamped",)),
+    "imu": (lambda o: imu, ("sensor_msgs/Imu",)),
+    "laser_scan": (lambda o: LaserScanExtractor(int(o.get("beams", 360))), ("sensor_msgs/LaserScan",)),
+    "point_cloud": (lambda o: PointCloudExtractor(int(o.get("points", 256))), ("sensor_msgs/PointCloud2",)),
+    "image": (lambda o: image, ("sensor_msgs/Image",)),
+    "compressed_image": (lambda o: compressed_image, ("sensor_msgs/CompressedImage", "foxglove.CompressedImage")),
+    "scene_update": (lambda o: scene_update, ("foxglove.SceneUpdate", "foxglove_msgs/SceneUpdate")),
 }
 
 

@@ -130,8 +130,11 @@ def build_frames(ep: SampledEpisode, cfg: ImportConfig, source: str) -> list[dic
             blank = np.zeros((*shape, 3), np.uint8)
             cols[f.dataset_key] = [(_resize(v, shape) if v is not None else blank) for v in (vals or [None] * n)]
         elif f.feeds in ("raw", "action", "risk") and vals is not None:
-            size = next(np.asarray(v).size for v in vals if v is not None)
-            cols[f.key] = _stack(f.key, [v if v is not None else np.zeros(size) for v in vals], source)
+            first = next((v for v in vals if v is not None), None)
+            if first is None:
+                raise McapInputError(f"{source}: topic {f.topic}: no message at or before any frame of the episode "
+                                     f"(optional feature {f.key!r})")
+            cols[f.key] = _stack(f.key, [v if v is not None else np.zeros_like(first) for v in vals], source)
     act = cfg.feed("action")
     if act:
         a = cols.pop(act[0].key) if act[0].key in cols else np.zeros((n, 2))

@@ -54,9 +54,9 @@ def _check_type(path: Path, f: FeatureMap, schema_name: str) -> None:
     got = normalize_type(schema_name)
     if f.type is not None and normalize_type(f.type) != got:
         raise McapInputError(f"{path}: topic {f.topic}: message type is {schema_name!r}, config expects {f.type!r}")
-    if f.extractor is not None and f.type is None and got not in EXTRACTORS[f.extractor][2]:
+    if f.extractor is not None and f.type is None and got not in EXTRACTORS[f.extractor][1]:
         raise McapInputError(f"{path}: topic {f.topic}: extractor {f.extractor!r} reads "
-                             f"{', '.join(EXTRACTORS[f.extractor][2])}, the topic has {schema_name!r}")
+                             f"{', '.join(EXTRACTORS[f.extractor][1])}, the topic has {schema_name!r}")
 
 
 def _decoder(path: Path, topic: str, schema: Any, encoding: str, factories: list[Any]) -> Callable[[bytes], Any]:
@@ -113,7 +113,11 @@ def read_file(path: Path, cfg: ImportConfig) -> tuple[dict[str, Stream], np.ndar
                     for f in by_topic[topic]:
                         _check_type(path, f, schema.name if schema is not None else "")
                     dec = decoders[channel.id] = _decoder(path, topic, schema, channel.message_encoding, factories)
-                msg = dec(message.data)
+                try:
+                    msg = dec(message.data)
+                except Exception as e:  # a payload that does not match its schema
+                    raise McapInputError(f"{path}: topic {topic}: cannot decode message {counts.messages} "
+                                         f"({type(e).__name__}: {e})") from e
                 for f in by_topic[topic]:
                     t = message.log_time
                     if (f.stamp or cfg.stamp) == "header":
@@ -122,11 +126,16 @@ def read_file(path: Path, cfg: ImportConfig) -> tuple[dict[str, Stream], np.ndar
                             counts.stamp_fallbacks[f.key] = counts.stamp_fallbacks.get(f.key, 0) + 1
                         else:
                             t = header
-                    raw[f.key].append((t, len(raw[f.key]), extract[f.key](msg)))
+                    try:
+                        value = extract[f.key](msg)
+                    except ExtractError as e:
+                        raise McapInputError(f"{path}: topic {topic}: {e}") from e
+                    except (TypeError, ValueError, AttributeError) as e:  # e.g. a JSON null where a number goes
+                        raise McapInputError(f"{path}: topic {topic}: feature {f.key!r}: bad message "
+                                             f"({type(e).__name__}: {e})") from e
+                    raw[f.key].append((t, len(raw[f.key]), value))
         except McapInputError:
             raise
-        except ExtractError as e:
-            raise McapInputError(f"{path}: topic {topic}: {e}") from e
         except (McapError, struct.error, EOFError, ValueError, OSError, KeyError) as e:
             where = f" (after topic {topic}, message {counts.messages})" if topic else ""
             raise McapInputError(f"{path}: truncated or corrupt MCAP file{where}: "
