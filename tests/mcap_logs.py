@@ -238,8 +238,12 @@ def write_foxglove_protobuf(path: Path, seconds: float = 3.0, n_agents: int = 3,
 
 
 def write_foxglove_json(path: Path, seconds: float = 3.0, n_agents: int = 2, hz: float = 10.0) -> Path:
-    """Foxglove JSON log (jsonschema): /ego foxglove.PoseInFrame, /scene foxglove.SceneUpdate, /action (a plain
-    JSON object with acceleration, steering)."""
+    """Foxglove JSON log (jsonschema): /ego foxglove.PoseInFrame, /scene foxglove.SceneUpdate, /camera
+    foxglove.CompressedImage (PNG, base64 as in Foxglove's JSON), /action (a plain JSON object with
+    acceleration, steering)."""
+    import base64
+
+    import cv2
     from mcap.writer import Writer
 
     with open(path, "wb") as f:
@@ -248,7 +252,7 @@ def write_foxglove_json(path: Path, seconds: float = 3.0, n_agents: int = 2, hz:
         schema = json.dumps({"type": "object"}).encode()
         ids = {topic: w.register_channel(topic, "json", w.register_schema(name, "jsonschema", schema))
                for topic, name in (("/ego", "foxglove.PoseInFrame"), ("/scene", "foxglove.SceneUpdate"),
-                                   ("/action", "ilkit.Action"))}
+                                   ("/camera", "foxglove.CompressedImage"), ("/action", "ilkit.Action"))}
         for k, t in enumerate(_times(seconds, hz, None)):
             ns = T0 + int(round(t * 1e9))
             ts = {"sec": ns // 10**9, "nsec": ns % 10**9}
@@ -256,6 +260,8 @@ def write_foxglove_json(path: Path, seconds: float = 3.0, n_agents: int = 2, hz:
             msgs = {"/ego": {"timestamp": ts, "frame_id": "world",
                              "pose": {"position": {"x": x, "y": y, "z": 0}, "orientation": _quat(yaw)}},
                     "/scene": {"deletions": [], "entities": _scene_entities(t, ns, n_agents)},
+                    "/camera": {"timestamp": ts, "frame_id": "cam", "format": "png", "data": base64.b64encode(
+                        cv2.imencode(".png", cv2.cvtColor(image_at(k), cv2.COLOR_RGB2BGR))[1].tobytes()).decode()},
                     "/action": {"acceleration": 0.1 * k, "steering": -0.01 * k}}
             for topic, msg in msgs.items():
                 w.add_message(ids[topic], log_time=ns, publish_time=ns, data=json.dumps(msg).encode(), sequence=k)

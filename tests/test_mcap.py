@@ -105,6 +105,40 @@ def test_ros2_extractors(logs):
     assert odom.stamps[0] == L.T0  # header stamps, not the log time (1 ms later)
 
 
+def test_image_encodings_and_json_camera(logs):
+    from ilkit.datasets.mcap.extractors import ExtractError, image
+
+    rgb = L.image_at(3)
+    msg = {"height": 12, "width": 16, "step": 16 * 3 + 4}  # padded rows
+    for enc, channels in (("rgb8", rgb), ("bgr8", rgb[..., ::-1]), ("rgba8", np.dstack([rgb, rgb[..., :1]]))):
+        c = channels.shape[-1]
+        rows = np.zeros((12, 16 * c + 4), np.uint8)
+        rows[:, : 16 * c] = channels.reshape(12, -1)
+        np.testing.assert_array_equal(image({**msg, "encoding": enc, "step": 16 * c + 4, "data": rows.tobytes()}), rgb)
+    mono = image({**msg, "encoding": "mono8", "step": 16, "data": rgb[..., 0].tobytes()})
+    np.testing.assert_array_equal(mono, np.repeat(rgb[..., :1], 3, axis=-1))
+    with pytest.raises(ExtractError, match="unsupported image encoding '16UC1'"):
+        image({**msg, "encoding": "16UC1", "data": b""})
+    cfg = parse_config({"fps": 10, "profile": "raw", "features": [
+        {"key": "cam", "topic": "/camera", "extractor": "compressed_image", "feeds": "image"}]})
+    streams, _, _ = read_file(logs / "json.mcap", cfg)
+    np.testing.assert_array_equal(streams["cam"].values[4], L.image_at(4))
+
+
+def test_stamp_override_and_all_stale(logs, tmp_path, capsys):
+    data = yaml.safe_load(yaml.safe_dump(ROS2))
+    data["features"][0]["stamp"] = "log"
+    streams, _, _ = read_file(logs / "ros2.mcap", parse_config(data))
+    assert streams["ego"].stamps[0] == L.T0 + 1_000_000  # /odom's log time, 1 ms after its header stamp
+    data["features"][0]["max_age"] = 0.0005  # frames fall 1-2 ms after every /odom message: all stale
+    with pytest.raises(SystemExit) as e:
+        main(["import", "mcap", str(logs / "ros2.mcap"), "--config", str(_yaml(tmp_path, data)),
+              "--root", str(tmp_path / "ds")])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "no episode to import" in err and "stale or missing [ego] 30" in err
+    assert not (tmp_path / "ds").exists()
+
+
 def test_uniform_grid_as_of(logs):
     cfg = _cfg(ROS2)
     streams, markers, _ = read_file(logs / "ros2.mcap", cfg)
@@ -338,3 +372,24 @@ def test_bc_trains_on_imported_dataset(logs, tmp_path):
                  "--output", str(out)]) == 0
     assert (out / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").exists()
     shutil.rmtree(out)
+
+
+def test_round_trip_raw_profile(logs, tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    data = yaml.safe_load(yaml.safe_dump(SENSORS))
+    data["features"] = [f for f in data["features"] if f["key"] != "png"]
+    root = tmp_path / "raw"
+    assert main(["import", "mcap", str(logs / "ros2.mcap"), "--config", str(_yaml(tmp_path, data)),
+                 "--root", str(root)]) == 0
+    out = tmp_path / "raw.mcap"
+    assert main(["export", "mcap", str(root), "--episode", "0", "--output", str(out)]) == 0
+    assert yaml.safe_load(out.with_suffix(".yaml").read_text())["profile"] == "raw"
+    back = tmp_path / "back"
+    assert main(["import", "mcap", str(out), "--config", str(out.with_suffix(".yaml")), "--root", str(back)]) == 0
+    a, b = LeRobotDataset("local/raw", root=root), LeRobotDataset("local/back", root=back)
+    assert len(a) == len(b) == 30 and set(a.meta.features) == set(b.meta.features)
+    ta, tb = a.hf_dataset.with_format("numpy"), b.hf_dataset.with_format("numpy")
+    for key in ("observation.odom", "observation.imu", "observation.scan", "observation.points", "timestamp"):
+        np.testing.assert_allclose(np.asarray(tb[key]), np.asarray(ta[key]), atol=1e-6, err_msg=key)
+    np.testing.assert_array_equal(b[5]["observation.images.raw"], a[5]["observation.images.raw"])

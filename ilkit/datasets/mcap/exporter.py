@@ -179,7 +179,8 @@ def export_mcap(root: Path, repo_id: str, episode: int, output: Path) -> list[Pa
                 put(f"/camera/{k.split('.')[-1]}", msg.SerializeToString(), t_ns, pb[CompressedImage], "protobuf")
         w.finish()
     size = tuple(float(v) for v in cols["observation.state"][0][9:11]) if driving else None
-    task = ds.meta.tasks.index[0] if len(ds.meta.tasks) else "exported episode"
+    tasks = meta.tasks
+    task = tasks.index[tasks["task_index"] == int(np.asarray(table["task_index"])[0])][0]
     config = _matching_config({"action": action_names}, size, meta.fps, str(task), meta.robot_type or "vehicle",
                               images, extras)
     cfg_path = output.with_suffix(".yaml")
