@@ -243,6 +243,8 @@ def cmd_export(args: argparse.Namespace) -> int:
         written = export_mcap(root, repo_id, args.episode, Path(args.output).expanduser())
     except (DatasetError, ValueError) as e:
         fail(str(e))
+    except OSError as e:
+        fail(f"cannot write {args.output}: {e}", 1)
     print("wrote " + ", ".join(str(p) for p in written))
     return 0
 

@@ -393,3 +393,19 @@ def test_round_trip_raw_profile(logs, tmp_path):
     for key in ("observation.odom", "observation.imu", "observation.scan", "observation.points", "timestamp"):
         np.testing.assert_allclose(np.asarray(tb[key]), np.asarray(ta[key]), atol=1e-6, err_msg=key)
     np.testing.assert_array_equal(b[5]["observation.images.raw"], a[5]["observation.images.raw"])
+
+
+def test_absent_optional_topics_use_driving_defaults(logs):
+    cfg = parse_config({"fps": 10, "features": [
+        ROS2["features"][0],
+        {"key": "agents", "topic": "/tracks", "extractor": "scene_update", "feeds": "agents", "required": False},
+        {"key": "cmd", "topic": "/nothere", "extractor": "twist", "feeds": "action", "required": False},
+        {"key": "scan", "topic": "/scan2", "extractor": "laser_scan", "feeds": "risk", "required": False}]})
+    (frames, _), = process_file(logs / "ros2.mcap", cfg).episodes
+    f = frames[10]
+    assert (f["observation.agents_id"] == -1).all() and f["observation.agents_mask"].sum() == 0
+    assert f["risk.min_dist"][0] == 100.0 and f["risk.ttc"][0] == 10.0 and f["risk.score"][0] == 0.0
+    np.testing.assert_allclose(f["action"], [0.0, 0.0], atol=1e-4)  # derived from the ego: constant speed, straight
+    np.testing.assert_allclose(f["observation.goal"], frames[-1]["observation.state"][:2])
+    route = f["observation.route"].reshape(30, 2)[f["observation.route_mask"] > 0]
+    np.testing.assert_allclose(np.linalg.norm(np.diff(route, axis=0), axis=-1), 3.0, atol=1e-4)  # 3 m spacing

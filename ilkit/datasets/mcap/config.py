@@ -98,6 +98,8 @@ def _feature(i: int, raw: Any, fps: int, source: str) -> FeatureMap:
     stamp = raw.pop("stamp", None)
     if stamp is not None:
         _choice(f"{where}: stamp", stamp, ("header", "log"))
+    if feeds == "ego" and not raw.get("required", True):
+        raise McapInputError(f"{where}: the ego feature is always required")
     names = tuple(raw.get("names") or ())
     if feeds == "risk" and extractor != "laser_scan" and (not names or not set(names) <= set(RISK_NAMES)):
         raise McapInputError(f"{where}: a risk feature needs names from {', '.join(RISK_NAMES)} (one per value)")

@@ -126,6 +126,9 @@ def build_frames(ep: SampledEpisode, cfg: ImportConfig, source: str) -> list[dic
         vals = ep.values.get(f.key)
         if f.feeds == "image":
             first = next((v for v in vals or [] if v is not None), None)
+            if first is None and not f.options.get("shape"):
+                raise McapInputError(f"{source}: topic {f.topic}: no image at or before any frame of the episode "
+                                     f"(give the optional image feature {f.key!r} a shape: [H, W])")
             shape = tuple(f.options.get("shape") or first.shape[:2])
             blank = np.zeros((*shape, 3), np.uint8)
             cols[f.dataset_key] = [(_resize(v, shape) if v is not None else blank) for v in (vals or [None] * n)]
@@ -136,8 +139,8 @@ def build_frames(ep: SampledEpisode, cfg: ImportConfig, source: str) -> list[dic
                                      f"(optional feature {f.key!r})")
             cols[f.key] = _stack(f.key, [v if v is not None else np.zeros_like(first) for v in vals], source)
     act = cfg.feed("action")
-    if act:
-        a = cols.pop(act[0].key) if act[0].key in cols else np.zeros((n, 2))
+    if act and act[0].key in cols:  # an absent optional action topic: derived below (driving profile)
+        a = cols.pop(act[0].key)
         if act[0].options.get("convert") == "bicycle":  # twist (v, yaw rate) -> (acceleration, steering)
             a = bicycle_actions(a[:, 0], a[:, 1], cfg.fps, cfg.wheelbase)
         cols["action"] = a
@@ -153,9 +156,12 @@ def build_frames(ep: SampledEpisode, cfg: ImportConfig, source: str) -> list[dic
     if cols["action"].shape[1] != 2:
         raise McapInputError(f"{source}: the driving profile's action is (acceleration, steering); feature "
                              f"{act[0].key!r} gives {cols['action'].shape[1]} values (use convert: bicycle)")
-    agents = agent_features(ep.values[cfg.feed("agents")[0].key], ep.times, states) if cfg.feed("agents") else None
+    agent_values = ep.values.get(cfg.feed("agents")[0].key) if cfg.feed("agents") else None
+    agents = agent_features(agent_values, ep.times, states) if agent_values is not None else None
     risk_cols = {}
     for f in cfg.feed("risk"):
+        if f.key not in cols:  # an absent optional risk topic: computed from ego and agents
+            continue
         v = cols.pop(f.key)
         if f.extractor == "laser_scan":
             risk_cols["risk.min_dist"] = v.min(axis=1)  # nearest return of the scan
