@@ -322,29 +322,21 @@ def test_directory_bad_file_leaves_nothing(tmp_path, capsys):
     assert "imported 1 episodes" in out and "skipped: " in out and "b.mcap" in out
 
 
-@pytest.fixture(scope="module")
-def collected(tmp_path_factory) -> Path:
-    from ilkit.collectors.collect import CollectRequest, collect
-
-    root = tmp_path_factory.mktemp("rt") / "merge"
-    collect(CollectRequest(["merge"], 1, root, "local/merge", images=True, config={"duration": 3}))
-    return root
-
-
-def test_round_trip_collected_episode(collected, tmp_path):
+def test_round_trip_collected_episode(merge_dataset, tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    out = tmp_path / "ep0.mcap"
+    collected, repo_id = merge_dataset  # conftest: 2 collected merge episodes with video
+    out = tmp_path / "ep1.mcap"
     with pytest.raises(SystemExit) as e:
         main(["export", "mcap", str(collected), "--episode", "5", "--output", str(out)])
     assert e.value.code == 2 and not out.exists()
-    assert main(["export", "mcap", str(collected), "--episode", "0", "--output", str(out)]) == 0
+    assert main(["export", "mcap", str(collected), "--episode", "1", "--output", str(out)]) == 0
     assert out.with_suffix(".yaml").exists()
     root = tmp_path / "back"
     assert main(["import", "mcap", str(out), "--config", str(out.with_suffix(".yaml")), "--root", str(root)]) == 0
-    a = LeRobotDataset("local/merge", root=collected).hf_dataset.with_format("numpy")
-    b = LeRobotDataset("local/back", root=root).hf_dataset.with_format("numpy")
-    assert len(a) == len(b) == 30
+    ia, ib = LeRobotDataset(repo_id, root=collected, episodes=[1]), LeRobotDataset("local/back", root=root)
+    a, b = ia.hf_dataset.with_format("numpy"), ib.hf_dataset.with_format("numpy")
+    assert len(a) == len(b) > 20 and ib.meta.tasks.index[0] == ia.meta.tasks.index[int(np.asarray(a["task_index"])[0])]
     assert np.asarray(a["observation.agents_mask"]).sum() > 100  # the episode has agents with histories
 
     def col(t, k):
@@ -358,8 +350,7 @@ def test_round_trip_collected_episode(collected, tmp_path):
     assert ((ida >= 0) == (idb >= 0)).all()
     pairs = {(x, y) for x, y in zip(ida[ida >= 0], idb[idb >= 0])}
     assert len(pairs) == len({x for x, _ in pairs}) == len({y for _, y in pairs})  # the same identities, relabelled
-    ia, ib = LeRobotDataset("local/merge", root=collected), LeRobotDataset("local/back", root=root)
-    for t in (0, 17):  # video frames decode to the same pixels that were exported (PNG is lossless)
+    for t in (0, len(a) - 1):  # video frames decode to the same pixels that were exported (PNG is lossless)
         np.testing.assert_allclose(ib[t]["observation.images.topdown"], ia[t]["observation.images.topdown"], atol=1 / 255 + 1e-6)
 
 
