@@ -206,8 +206,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
             ablations = tuple(ABLATIONS) if args.ablations == "all" else \
                 tuple(r.strip() for r in args.ablations.split(",") if r.strip())
+        if args.workers < 1:
+            fail("--workers must be >= 1")
         run_bench(BenchRequest(output, args.size, dataset_arg(args.dataset) if args.dataset else None, args.device,
-                               ablations=ablations))
+                               ablations=ablations, workers=args.workers))
     except (TrainError, ValueError) as e:
         fail(str(e))
     print((output / "ccil_tables.md").read_text())
@@ -334,6 +336,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--device", default="cpu", help="ccil: torch device (default cpu)")
     b.add_argument("--ablations", help="ccil: Table II rows to run, comma-separated labels or 'all' "
                                        "(default: the size's; e.g. 'std=0,std=1,w/o auxiliary')")
+    b.add_argument("--workers", type=int, default=2,
+                   help="ccil: processes for collection, training runs and evaluation (default 2, one thread each)")
     b.add_argument("--inits", type=int, default=100, help="ccil-toy: random initialisations per method (default 100)")
     b.add_argument("--steps", type=int, help="ccil-toy: training steps (default 10000)")
     b.add_argument("--seed", type=int, default=0, help="ccil-toy: seed (default 0)")

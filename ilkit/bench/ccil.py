@@ -64,7 +64,7 @@ class BenchSize:
 
 SIZES = {
     # CPU: well under an hour on 2 cores (measured in docs/RESULTS.md)
-    "small": BenchSize(episodes=60, bc_steps=3000, ccil_steps=1200, bc_batch=64, ccil_batch=32, train_seeds=3,
+    "small": BenchSize(episodes=60, bc_steps=3000, ccil_steps=2000, bc_batch=64, ccil_batch=32, train_seeds=3,
                        eval_scenes=10, ablations=("std=2 (ours)", "std=0", "w/o LQR"),
                        ablation_seeds=1, ccil_overrides=CCIL_CPU),
     # the full protocol, for a GPU: the spec's network, more data, every ablation row with 3 seeds
@@ -87,6 +87,7 @@ class BenchRequest:
     device: str = "cpu"
     env_config: dict[str, Any] | None = None  # highway-env overrides for collection and evaluation (tests)
     ablations: tuple[str, ...] | None = None  # Table II rows to run (default: the size's)
+    workers: int = 2  # processes for training runs and per-scenario evaluation (one torch thread each)
 
 
 def _dataset(req: BenchRequest, size: BenchSize) -> tuple[Path, str]:
@@ -96,47 +97,88 @@ def _dataset(req: BenchRequest, size: BenchSize) -> tuple[Path, str]:
 
     root = req.output / "dataset"
     done = root.is_dir() and (root / "meta" / "info.json").is_file()
-    report = collect(CollectRequest(list(SCENARIOS), size.episodes, root, "local/ccil-bench", images=False,
-                                    resume=done, config=req.env_config or {}))
+    report = collect(CollectRequest(list(SCENARIOS), size.episodes, root, "local/ccil-bench", workers=req.workers,
+                                    images=False, resume=done, config=req.env_config or {}))
     print(report.summary())
     return root, "local/ccil-bench"
 
 
-def _train(req: BenchRequest, data: tuple[Path, str], policy: str, label: str, seed: int, steps: int, batch: int,
-           overrides: dict[str, Any]) -> Path:
-    """Train one run (or reuse a finished one); returns its output folder."""
+@dataclass(frozen=True)
+class TrainJob:
+    policy: str
+    label: str
+    seed: int
+    steps: int
+    batch: int
+    overrides: tuple[tuple[str, Any], ...]
+
+    def folder(self, output: Path) -> Path:
+        return output / "runs" / f"{self.label}-seed{self.seed}"
+
+
+def _finished(folder: Path) -> bool:
+    return (folder / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
+
+
+def _train_job(job: TrainJob, output: Path, data: tuple[Path, str], device: str, threads: int | None) -> Path:
+    """Train one run (an interrupted one restarts); returns its output folder."""
     import shutil
+
+    import torch
 
     from ilkit.policies.train import train
 
-    out = req.output / "runs" / f"{label}-seed{seed}"
-    if (out / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file():
-        return out
-    shutil.rmtree(out, ignore_errors=True)  # an interrupted run restarts
-    train(policy, data[0], data[1], steps, out, seed=seed, batch_size=batch, device=req.device,
-          policy_overrides=overrides)
+    if threads:
+        torch.set_num_threads(threads)
+    out = job.folder(output)
+    shutil.rmtree(out, ignore_errors=True)
+    train(job.policy, data[0], data[1], job.steps, out, seed=job.seed, batch_size=job.batch, device=device,
+          policy_overrides=dict(job.overrides))
     return out
 
 
-def _runs(req: BenchRequest, size: BenchSize, data) -> dict[str, list[tuple[Path, dict[str, Any]]]]:
-    """Table label -> [(run folder, eval-time config overrides)] for every method and ablation row."""
+def _plan(size: BenchSize) -> tuple[list[TrainJob], dict[str, list[tuple[TrainJob, dict[str, Any]]]]]:
+    """Every training run, and table label -> [(run, eval-time config overrides)] for every method and
+    ablation row (rows without training overrides re-use the main CCIL runs)."""
     seeds = [TRAIN_SEED + k for k in range(size.train_seeds)]
-    runs: dict[str, list[tuple[Path, dict[str, Any]]]] = {}
+    rows: dict[str, list[tuple[TrainJob, dict[str, Any]]]] = {}
     for policy in ("bc", "bc_perturb"):
-        runs[policy] = [(_train(req, data, policy, policy, s, size.bc_steps, size.bc_batch, {}), {}) for s in seeds]
-    runs["ccil"] = [(_train(req, data, "ccil", "ccil", s, size.ccil_steps, size.ccil_batch, size.ccil_overrides), {})
-                    for s in seeds]
+        rows[policy] = [(TrainJob(policy, policy, s, size.bc_steps, size.bc_batch, ()), {}) for s in seeds]
+    main = tuple(sorted(size.ccil_overrides.items()))
+    rows["ccil"] = [(TrainJob("ccil", "ccil", s, size.ccil_steps, size.ccil_batch, main), {}) for s in seeds]
     for row in size.ablations:
         train_over, eval_over, _, _ = ABLATIONS[row]
-        ablation_seeds = seeds[: size.ablation_seeds]
-        if not train_over:  # the main CCIL runs, re-used (with eval-time overrides for "w/o LQR")
-            runs[f"ablation:{row}"] = [(path, eval_over) for path, _ in runs["ccil"][: size.ablation_seeds]]
+        if not train_over:
+            rows[f"ablation:{row}"] = [(job, eval_over) for job, _ in rows["ccil"][: size.ablation_seeds]]
             continue
         tag = "ccil-" + "-".join(f"{k}={v}" for k, v in sorted(train_over.items()))
-        runs[f"ablation:{row}"] = [
-            (_train(req, data, "ccil", tag, s, size.ccil_steps, size.ccil_batch, {**size.ccil_overrides, **train_over}),
-             eval_over) for s in ablation_seeds]
-    return runs
+        overrides = tuple(sorted({**size.ccil_overrides, **train_over}.items()))
+        rows[f"ablation:{row}"] = [(TrainJob("ccil", tag, s, size.ccil_steps, size.ccil_batch, overrides), eval_over)
+                                   for s in seeds[: size.ablation_seeds]]
+    jobs = list(dict.fromkeys(job for items in rows.values() for job, _ in items))
+    return jobs, rows
+
+
+def _pool(workers: int):
+    import multiprocessing as mp
+
+    return mp.get_context("spawn").Pool(workers, maxtasksperchild=1)
+
+
+def _runs(req: BenchRequest, size: BenchSize, data) -> dict[str, list[tuple[Path, dict[str, Any]]]]:
+    """Train every run not finished yet (in `req.workers` processes); table label -> [(run folder, eval overrides)]."""
+    jobs, rows = _plan(size)
+    todo = [job for job in jobs if not _finished(job.folder(req.output))]
+    todo.sort(key=lambda j: -j.steps * j.batch * (20 if j.policy == "ccil" else 1))  # longest first
+    if req.workers > 1 and len(todo) > 1:
+        with _pool(req.workers) as pool:
+            pending = [pool.apply_async(_train_job, (job, req.output, data, req.device, 1)) for job in todo]
+            for p in pending:
+                p.get()
+    else:
+        for job in todo:
+            _train_job(job, req.output, data, req.device, None)
+    return {label: [(job.folder(req.output), over) for job, over in items] for label, items in rows.items()}
 
 
 def _load(path: Path, label: str, device: str, eval_overrides: dict[str, Any]):
@@ -148,18 +190,26 @@ def _load(path: Path, label: str, device: str, eval_overrides: dict[str, Any]):
     return policy
 
 
-def _evaluate(req: BenchRequest, size: BenchSize, runs) -> dict[str, dict[str, Any]]:
-    """scenario -> ilkit eval's result (every label's runs on the same scenes)."""
+def _evaluate_scenario(scenario: str, runs, req: BenchRequest, size: BenchSize, threads: int | None) -> dict:
+    import torch
+
     from ilkit.eval.evaluate import EvalRequest, run_eval
 
-    results = {}
-    for scenario in SCENARIOS:
-        policies = [(label, _load(path, label, req.device, over)) for label, items in runs.items()
-                    for path, over in items]
-        request = EvalRequest(scenario, req.output / f"eval-{scenario}", episodes=size.eval_scenes, seed=EVAL_SEED,
-                              expert_row=True, device=req.device, config=req.env_config, policies=policies)
-        results[scenario] = run_eval(request)
-    return results
+    if threads:
+        torch.set_num_threads(threads)
+    policies = [(label, _load(path, label, req.device, over)) for label, items in runs.items() for path, over in items]
+    request = EvalRequest(scenario, req.output / f"eval-{scenario}", episodes=size.eval_scenes, seed=EVAL_SEED,
+                          expert_row=True, device=req.device, config=req.env_config, policies=policies)
+    return run_eval(request)
+
+
+def _evaluate(req: BenchRequest, size: BenchSize, runs) -> dict[str, dict[str, Any]]:
+    """scenario -> ilkit eval's result (every label's runs on the same scenes), one process per scenario."""
+    if req.workers > 1:
+        with _pool(min(req.workers, len(SCENARIOS))) as pool:
+            pending = {s: pool.apply_async(_evaluate_scenario, (s, runs, req, size, 1)) for s in SCENARIOS}
+            return {s: p.get() for s, p in pending.items()}
+    return {s: _evaluate_scenario(s, runs, req, size, None) for s in SCENARIOS}
 
 
 def _per_run(results: dict[str, dict[str, Any]], label: str, scenarios: tuple[str, ...]) -> dict[str, list[float]]:

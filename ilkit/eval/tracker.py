@@ -13,8 +13,12 @@ path direction instead would leave the centre ``l_r² / R`` outside a circle of 
     alpha = angle from the heading to the lookahead point,  steer = arctan(2 * WHEELBASE * sin(alpha) / L_d)
 
 Waypoints are world-frame ego-centre positions (x, y[, yaw]) at times t + dt, t + 2 dt, ... from now. The
-speed set-point is the waypoints' own speed (mean spacing of the first few segments / dt); the
-acceleration is ``KP_SPEED * (v_target - v)``. Both commands are clipped to the ego's physical ranges.
+speed set-point is the waypoints' own speed ``1 / kp_speed`` seconds ahead (mean spacing / dt of the
+`speed_segments` segments centred there) and the acceleration is ``kp_speed * (v_target - v)``: for a plan
+that changes speed steadily, that equals the plan's own acceleration. (Reading the speed at the start of
+the plan instead lags a plan that begins at the current speed, such as CCIL's LQR output: with perfect
+predictions it fell behind the expert and left the road in 6 of 10 roundabout scenes;
+benchmarks/ccil_control_oracle.py, docs/RESULTS.md.) Both commands are clipped to the ego's physical ranges.
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ class TrackerParams:
     lookahead_min: float = 4.0  # m
     lookahead_time: float = 0.8  # s; L_d = max(lookahead_min, lookahead_time * speed)
     kp_speed: float = 2.0  # 1/s
-    speed_segments: int = 5  # waypoint segments averaged for the speed set-point
+    speed_segments: int = 3  # waypoint segments averaged for the speed set-point, centred at 1 / kp_speed
     dt: float = 0.1  # s between waypoints
 
 
@@ -75,7 +79,9 @@ def track(position: np.ndarray, heading: float, speed: float, waypoints: np.ndar
     steer = np.arctan2(2.0 * WHEELBASE * np.sin(alpha), ld)
 
     segs = np.linalg.norm(np.diff(np.vstack([position[None], xy]), axis=0), axis=1)
-    segs = segs[1:] if len(segs) > 1 else segs  # prefer spacing between waypoints over the offset to now
-    v_target = float(np.mean(segs[:params.speed_segments])) / params.dt
+    segs = segs[1:] if len(segs) > 1 else segs  # segment k joins waypoints k, k+1: mid-time (k + 1.5) dt ahead
+    centre = int(round(1.0 / (params.kp_speed * params.dt) - 1.5))
+    lo = max(0, min(centre - params.speed_segments // 2, len(segs) - params.speed_segments))
+    v_target = float(np.mean(segs[lo:lo + params.speed_segments])) / params.dt
     acc = params.kp_speed * (v_target - speed)
     return np.array([np.clip(acc, *ACCELERATION_RANGE), np.clip(steer, *STEERING_RANGE)], dtype=np.float32)

@@ -75,7 +75,10 @@ class CCILConfig(PreTrainedConfig):
         aux_weight: alpha, weight of the auxiliary loss over the past tokens' predictions [C 0.3].
         use_lqr: smooth the prediction with `lqr_smooth` from the true ego state before tracking [P].
         lqr_w_psi, lqr_w_omega, lqr_w_acc, lqr_w_alpha, lqr_w_jerk, lqr_w_jerk_psi: LQR cost weights
-            (spec section 5) [C 1, 0.1, 0.1, 0.1, 0.01, 1e-6].
+            (spec section 5) [C 1, 0.1, 0.1, 0.1, 0.01, 1e-6], except lqr_w_acc = 0.01: at 0.1 the LQR cuts the
+            centripetal acceleration of highway-env's tight roundabout (v^2/R ~ 4-5 m/s^2) and, fed the expert's
+            own future, left the road in 6 of 10 roundabout scenes (1 of 10 at 0.01; calibrated on seeds
+            0-9, not the evaluation seeds, with benchmarks/ccil_control_oracle.py).
         position_scale: metres per unit of the network's position inputs and outputs.
         speed_scale: m/s per unit of speeds (agents, lane speed limits, ego token).
         goal_dist_scale: metres per unit of the lanes' route distance to the goal.
@@ -114,7 +117,7 @@ class CCILConfig(PreTrainedConfig):
     use_lqr: bool = True
     lqr_w_psi: float = 1.0
     lqr_w_omega: float = 0.1
-    lqr_w_acc: float = 0.1
+    lqr_w_acc: float = 0.01
     lqr_w_alpha: float = 0.1
     lqr_w_jerk: float = 0.01
     lqr_w_jerk_psi: float = 1e-6

@@ -27,7 +27,7 @@ STATE_DIM, CONTROL_DIM = 9, 3
 
 @dataclass(frozen=True)
 class LQRWeights:
-    """The spec's cost weights [C]."""
+    """The spec's cost weights [C] (`CCILConfig` sets w_acc = 0.01 for highway-env; see its docstring)."""
 
     w_psi: float = 1.0
     w_omega: float = 0.1

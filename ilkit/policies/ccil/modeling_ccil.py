@@ -272,15 +272,26 @@ class CCILNet(nn.Module):
 
 
 # ---- closed loop helpers ----------------------------------------------------------------------------
-def lqr_initial_state(state: np.ndarray, frame_heading: float, prev_yaw_rate: float | None, dt: float) -> np.ndarray:
-    """The LQR's x0 (9,) in the current frame (origin at the ego): pose (0, 0, ego heading in the frame),
-    velocity (vx, vy, yaw rate), acceleration (ax, ay, yaw acceleration by a backward difference of the yaw
-    rate, 0 on the first frame), rotated into the frame. `state` is observation.state (11,)."""
-    c, s = math.cos(-frame_heading), math.sin(-frame_heading)
-    rot = np.array([[c, -s], [s, c]])
-    alpha = 0.0 if prev_yaw_rate is None else (state[8] - prev_yaw_rate) / dt
-    return np.array([0.0, 0.0, wrap_angle(state[2] - frame_heading), *(rot @ state[3:5]), state[8],
-                     *(rot @ state[6:8]), alpha])
+def lqr_initial_state(states: np.ndarray, frame: Frame, dt: float) -> np.ndarray:
+    """The LQR's x0 (9,) in `frame`: pose, velocity and acceleration of the ego centre (and of its heading) by
+    finite differences over the last 3 frames `states` (k, 11) of observation.state, oldest first (spec
+    section 5): v = (3 p_t - 4 p_t-1 + p_t-2) / (2 dt), a = (p_t - 2 p_t-1 + p_t-2) / dt^2.
+
+    Differences of positions, not the simulator's velocity: highway-env's bicycle moves its centre along
+    heading + slip angle while its `velocity` points along the heading, ~1 m/s sideways in the roundabout.
+    With fewer than 3 frames (episode start) the velocity is the simulator's and the acceleration 0."""
+    states = np.asarray(states, dtype=np.float64)
+    xy, yaw, vel = to_frame(states[:, 0:2], states[:, 2], frame, velocities=states[:, 3:5])
+    pose = np.concatenate([xy, np.unwrap(yaw)[:, None]], -1)
+    if len(pose) >= 3:
+        p2, p1, p0 = pose[-3], pose[-2], pose[-1]
+        v = (3 * p0 - 4 * p1 + p2) / (2 * dt)
+        a = (p0 - 2 * p1 + p2) / dt**2
+    else:
+        p0 = pose[-1]
+        v = np.array([*vel[-1], states[-1, 8]])
+        a = np.zeros(3)
+    return np.concatenate([p0, v, a])
 
 
 def unwrap_from(yaw0: float, yaws: np.ndarray) -> np.ndarray:
@@ -313,7 +324,7 @@ class CCILPolicy(PreTrainedPolicy):
     def reset(self) -> None:
         span = self.config.token_offsets[-1] - self.config.token_offsets[0] + 1
         self._embeddings: deque[Tensor] = deque(maxlen=span)
-        self._prev_yaw_rate: float | None = None
+        self._states: deque[np.ndarray] = deque(maxlen=3)
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         cfg = self.config
@@ -372,16 +383,15 @@ class CCILPolicy(PreTrainedPolicy):
         """World-frame waypoints (1, horizon, 3) from `predict_poses`' output: LQR-smoothed from the true ego
         state unless `use_lqr` is off."""
         poses = pred[0].double().cpu().numpy()
-        state = batch[STATE_KEY].reshape(-1)[-11:].double().cpu().numpy()
-        heading = float(frame.heading.reshape(-1)[0])
+        self._states.append(batch[STATE_KEY].reshape(-1)[-11:].double().cpu().numpy())
+        frame = Frame(frame.origin.reshape(2).double().cpu().numpy(), frame.heading.reshape(()).double().cpu().numpy())
         if self.config.use_lqr:
-            x0 = lqr_initial_state(state, heading, self._prev_yaw_rate, self.dt)
+            x0 = lqr_initial_state(np.stack(self._states), frame, self.dt)
             targets = poses.copy()
             targets[:, 2] = unwrap_from(x0[2], poses[:, 2])
             poses = lqr_smooth(targets, x0, self.dt, self.lqr_weights)[:, :3]
-        self._prev_yaw_rate = float(state[8])
-        xy, yaw, _ = from_frame(torch.from_numpy(poses[:, :2]), torch.from_numpy(poses[:, 2]),
-                                Frame(frame.origin.reshape(2).cpu(), frame.heading.reshape(()).cpu()))
+        xy, yaw, _ = from_frame(poses[:, :2], poses[:, 2], frame)
+        xy, yaw = torch.from_numpy(xy), torch.from_numpy(yaw)
         return torch.cat([xy, yaw[:, None]], -1).float()[None].to(batch[STATE_KEY].device)
 
     @torch.no_grad()
