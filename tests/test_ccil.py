@@ -232,6 +232,29 @@ def test_lqr_matches_dense_least_squares():
         lqr_smooth(targets, x0[:2])
 
 
+def test_lqr_initial_state_from_finite_differences():
+    """x0 differences the last 3 positions: exact for constant acceleration, and it ignores the simulator's
+    velocity field (which points along the heading, not along the slip-affected motion)."""
+    from ilkit.policies.ccil.modeling_ccil import lqr_initial_state
+    from ilkit.policies.features.frames import Frame
+
+    dt, v, a = 0.1, np.array([8.0, 1.0]), np.array([0.5, -2.0])
+    t = np.array([-2 * dt, -dt, 0.0])
+    states = np.zeros((3, 11))
+    states[:, 0:2] = np.array([10.0, 5.0]) + v * t[:, None] + 0.5 * a * t[:, None] ** 2
+    states[:, 2] = 0.3 + 0.4 * t  # yaw rate 0.4 rad/s
+    states[:, 3:5] = [100.0, 100.0]  # a wrong velocity field must not be used
+    frame = Frame(states[-1, 0:2], np.float64(0.3))
+    x0 = lqr_initial_state(states, frame, dt)
+    c, s = np.cos(-0.3), np.sin(-0.3)
+    rot = np.array([[c, -s], [s, c]])
+    assert np.allclose(x0[0:3], [0.0, 0.0, 0.0], atol=1e-12)
+    assert np.allclose(x0[3:5], rot @ v) and x0[5] == pytest.approx(0.4)
+    assert np.allclose(x0[6:8], rot @ a) and abs(x0[8]) < 1e-9
+    first = lqr_initial_state(states[-1:], frame, dt)  # episode start: the simulator's velocity, no acceleration
+    assert np.allclose(first[3:5], rot @ [100.0, 100.0]) and np.allclose(first[6:9], 0.0)
+
+
 # ---- ablations, training, evaluation ----------------------------------------------------------------
 @pytest.mark.parametrize("overrides", [
     {}, {"ego_input": True}, {"ego_input": True, "ego_dropout": 0.5}, {"frame": "ego"}, {"sigma": 0.0},

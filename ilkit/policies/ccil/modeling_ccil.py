@@ -24,7 +24,6 @@ embeddings of past frames are cached (they do not change), the last token's pose
 
 from __future__ import annotations
 
-import math
 from collections import deque
 
 import numpy as np
