@@ -41,3 +41,19 @@ def test_bench_ccil_tiny(tmp_path):
 
     with pytest.raises(ValueError, match="unknown size"):
         run_bench(BenchRequest(tmp_path / "x", "huge"))
+
+
+def test_bench_cli(tmp_path, capsys):
+    from ilkit.cli import main
+
+    out = tmp_path / "toy"
+    assert main(["bench", "ccil-toy", "--output", str(out), "--inits", "2", "--steps", "20"]) == 0
+    assert (out / "fig6.png").is_file() and "CCIL" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as e:
+        main(["bench", "ccil-toy", "--output", str(tmp_path / "bad"), "--inits", "0"])
+    assert e.value.code == 2
+    for bad in (["--size", "huge"], ["--ablations", "w/o everything"], ["--workers", "0"]):
+        with pytest.raises(SystemExit) as e:
+            main(["bench", "ccil", "--output", str(tmp_path / "none"), *bad])
+        assert e.value.code == 2
+    assert not (tmp_path / "none").exists()
