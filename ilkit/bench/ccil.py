@@ -284,6 +284,7 @@ def runtime(runs, req: BenchRequest, frames: int = 150) -> tuple[str, dict[str, 
     from ilkit.eval.policies import make_batch
     from ilkit.eval.rollout import to_control
 
+    threads = torch.get_num_threads()
     torch.set_num_threads(1)  # per-frame latency of one closed-loop agent, not of a batch
     names = {"bc": "BC", "bc_perturb": "BC-perturb", "ccil": "CCIL"}
     lines = ["| Model | Data | Inference | Control | Total |", "|---|---|---|---|---|"]
@@ -320,7 +321,7 @@ def runtime(runs, req: BenchRequest, frames: int = 150) -> tuple[str, dict[str, 
         data[label] = {k: (float(np.mean(v)), float(np.std(v))) for k, v in {**phases, "total": total}.items()}
         cells = [f"{m:.2f} ± {s:.2f}" for m, s in data[label].values()]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    torch.set_num_threads(torch.get_num_threads())
+    torch.set_num_threads(threads)
     return "\n".join(lines), data
 
 

@@ -29,6 +29,8 @@ from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
 from lerobot.optim.schedulers import ConstantWithWarmupSchedulerConfig
 
+from ilkit.policies.ccil.lqr import LQRWeights
+
 STATE_KEY = "observation.state"
 CONTEXT_KEYS = (
     "observation.agents",
@@ -115,12 +117,12 @@ class CCILConfig(PreTrainedConfig):
 
     aux_weight: float = 0.3
     use_lqr: bool = True
-    lqr_w_psi: float = 1.0
-    lqr_w_omega: float = 0.1
-    lqr_w_acc: float = 0.01
-    lqr_w_alpha: float = 0.1
-    lqr_w_jerk: float = 0.01
-    lqr_w_jerk_psi: float = 1e-6
+    lqr_w_psi: float = LQRWeights.w_psi
+    lqr_w_omega: float = LQRWeights.w_omega
+    lqr_w_acc: float = LQRWeights.w_acc
+    lqr_w_alpha: float = LQRWeights.w_alpha
+    lqr_w_jerk: float = LQRWeights.w_jerk
+    lqr_w_jerk_psi: float = LQRWeights.w_jerk_psi
 
     position_scale: float = 10.0
     speed_scale: float = 20.0
@@ -190,6 +192,11 @@ class CCILConfig(PreTrainedConfig):
     def token_offsets(self) -> list[int]:
         """Frame offsets of the history tokens, oldest first, the last one 0 (the current frame)."""
         return [self.token_stride * (h - self.n_history_tokens + 1) for h in range(self.n_history_tokens)]
+
+    @property
+    def token_positions(self) -> list[int]:
+        """Indices of the history tokens' frames in the `observation_delta_indices` window."""
+        return [o - self.token_offsets[0] for o in self.token_offsets]
 
     @property
     def observation_delta_indices(self) -> list[int]:

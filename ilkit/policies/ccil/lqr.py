@@ -27,11 +27,12 @@ STATE_DIM, CONTROL_DIM = 9, 3
 
 @dataclass(frozen=True)
 class LQRWeights:
-    """The spec's cost weights [C] (`CCILConfig` sets w_acc = 0.01 for highway-env; see its docstring)."""
+    """The cost weights: the spec's [C] except w_acc = 0.01 instead of 0.1 (highway-env's tight roundabout; see
+    `CCILConfig`'s docstring). `CCILConfig`'s `lqr_w_*` fields default to these."""
 
     w_psi: float = 1.0
     w_omega: float = 0.1
-    w_acc: float = 0.1
+    w_acc: float = 0.01
     w_alpha: float = 0.1
     w_jerk: float = 0.01
     w_jerk_psi: float = 1e-6

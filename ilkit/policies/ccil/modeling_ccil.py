@@ -54,7 +54,7 @@ def token_context(batch: dict[str, Tensor], config: CCILConfig) -> dict[str, Ten
     Accepts ilkit's loader (context windowed at the token frames only) and LeRobot's `delta_timestamps`
     batches (every observation.* key windowed over the whole state window)."""
     H = config.n_history_tokens
-    positions = [o - config.token_offsets[0] for o in config.token_offsets]
+    positions = config.token_positions
     out = {}
     for key in CONTEXT_KEYS:
         x = batch[key]
@@ -131,7 +131,7 @@ def future_targets(state: Tensor, state_pad: Tensor, frames: Frame, config: CCIL
 
     `state` (B, S, 11) and `state_pad` (B, S) cover `config.observation_delta_indices`."""
     T = config.horizon
-    positions = torch.tensor([o - config.token_offsets[0] for o in config.token_offsets], device=state.device)
+    positions = torch.tensor(config.token_positions, device=state.device)
     idx = positions[:, None] + torch.arange(1, T + 1, device=state.device)[None]  # (H, T)
     fut = state[:, idx]  # (B, H, T, 11)
     xy, yaw, _ = to_frame(fut[..., 0:2].double(), fut[..., 2].double(), frames)
@@ -332,7 +332,7 @@ class CCILPolicy(PreTrainedPolicy):
         B = state.shape[0]
         pad = batch.get(f"{STATE_KEY}_is_pad")
         pad = torch.zeros(state.shape[:2], dtype=torch.bool, device=state.device) if pad is None else pad.bool()
-        positions = [o - cfg.token_offsets[0] for o in cfg.token_offsets]
+        positions = cfg.token_positions
         ctx = token_context(batch, cfg)
         token_state = state[:, positions]
         frames = token_frames(token_state, ctx["observation.goal"], cfg, training=self.training)
