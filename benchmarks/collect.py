@@ -45,7 +45,7 @@ def main() -> None:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from ilkit.collectors.collect import CollectRequest, collect
-    from ilkit.collectors.episode import run_episode
+    from ilkit.collectors.highway.collector import run_episode
     from ilkit.collectors.highway.ego import to_normalized
     from ilkit.collectors.highway.env import DrivingEnv
     from ilkit.collectors.highway.expert import Expert

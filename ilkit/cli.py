@@ -11,7 +11,9 @@ from typing import NoReturn
 
 from ilkit import __version__
 
-SCENARIO_NAMES = ("highway", "merge", "roundabout", "intersection")
+from ilkit.collectors.simulators import SCENARIO_NAMES
+
+DRIVING_SCENARIOS = tuple(n for n in SCENARIO_NAMES if n != "drone-construction")
 
 
 def _quiet_environment() -> None:
@@ -70,11 +72,13 @@ def parse_overrides(items: list[str]) -> dict:
 def cmd_collect(args: argparse.Namespace) -> int:
     from ilkit.collectors.collect import CollectRequest, collect
 
+    from ilkit.collectors.simulators import UnknownScenarioError, simulator
+
     scenarios = [s.strip() for s in args.env.split(",") if s.strip()]
-    unknown = [s for s in scenarios if s not in SCENARIO_NAMES]
-    if unknown or not scenarios:
-        raise SystemExit(f"error: unknown scenario {', '.join(unknown) or repr(args.env)}; "
-                         f"choose from: {', '.join(SCENARIO_NAMES)} (comma-separate several)")
+    try:
+        simulator(scenarios)
+    except UnknownScenarioError as e:
+        raise SystemExit(f"error: {e} (comma-separate several)")
     if args.episodes < 1 or args.workers < 1:
         raise SystemExit("error: --episodes and --workers must be >= 1")
     root, repo_id = resolve_dataset(args.root, args.repo_id, default_name=f"ilkit-{'-'.join(scenarios)}")
@@ -82,7 +86,7 @@ def cmd_collect(args: argparse.Namespace) -> int:
         report = collect(CollectRequest(scenarios, args.episodes, root, repo_id, args.workers,
                                         images=not args.no_images, resume=args.resume, seed=args.seed,
                                         config=parse_overrides(args.set)))
-    except FileExistsError as e:
+    except (FileExistsError, ValueError) as e:
         raise SystemExit(f"error: {e}")
     except KeyboardInterrupt:
         from ilkit.datasets.writer import read_episode_log
@@ -143,9 +147,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from ilkit.eval.policies import CheckpointError, FeatureMismatchError
 
     if args.env is None and args.dataset is None:
-        fail(f"give --env ({', '.join(SCENARIO_NAMES)}) or --dataset ROOT")
-    if args.env is not None and args.env not in SCENARIO_NAMES:
-        fail(f"unknown scenario {args.env!r}; choose from: {', '.join(SCENARIO_NAMES)}")
+        fail(f"give --env ({', '.join(DRIVING_SCENARIOS)}) or --dataset ROOT")
+    if args.env == "drone-construction":
+        fail("ilkit eval drives the highway-env scenarios; the drone is evaluated by `ilkit bench drone` "
+             "(and stock lerobot-eval --env.type=ilkit_drone)")
+    if args.env is not None and args.env not in DRIVING_SCENARIOS:
+        fail(f"unknown scenario {args.env!r}; choose from: {', '.join(DRIVING_SCENARIOS)}")
     if args.episodes is not None and args.episodes < 1:
         fail("--episodes must be >= 1")
     if not args.policy_path and not args.expert_row:
@@ -277,7 +284,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--resume", action="store_true", help="continue an existing dataset up to --episodes")
     c.add_argument("--seed", type=int, default=0, help="seed of the first episode; episode attempt j uses seed+j")
     c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a highway-env config entry, e.g. --set duration=10 (recorded in the metadata)")
+                   help="override a scenario config entry, e.g. --set duration=10 (highway-env) or "
+                        "--set time_limit_s=20 (drone); recorded in the metadata")
     c.set_defaults(func=cmd_collect)
 
     i = sub.add_parser("info", help="summarise a dataset: counts, features, scenario mix, expert outcomes")
@@ -316,7 +324,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--policy-path", nargs="*", default=[], metavar="CKPT",
                    help="checkpoint(s): pretrained_model folder or training output dir; LABEL=PATH names the row; "
                         "several with one label are training runs of one method")
-    e.add_argument("--env", help=f"scenario: {', '.join(SCENARIO_NAMES)} (with --dataset: filter its episodes)")
+    e.add_argument("--env", help=f"scenario: {', '.join(DRIVING_SCENARIOS)} (with --dataset: filter its episodes)")
     e.add_argument("--episodes", type=int, help="number of scenes (default 10; with --dataset: all)")
     e.add_argument("--seed", type=int, default=0, help="seed of the first scene; scene i uses seed+i")
     e.add_argument("--output", required=True, help="output folder")

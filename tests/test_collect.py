@@ -158,7 +158,7 @@ def test_existing_output_needs_resume(merge_dataset):
 
 
 def test_non_finite_episode_is_dropped_and_replaced(tmp_path, monkeypatch):
-    from ilkit.collectors import episode as episode_mod
+    from ilkit.collectors.highway import collector as episode_mod
 
     real = episode_mod.run_episode
     calls = []

@@ -11,7 +11,6 @@ Ctrl-C, or by the next `--resume` after a kill.
 
 from __future__ import annotations
 
-import json
 import multiprocessing as mp
 import shutil
 import time
@@ -20,9 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ilkit.collectors.highway.scenarios import FPS, get_scenario
-
-ROBOT_TYPE = "highway-env-kinematic-bicycle"
+from ilkit.collectors.simulators import simulator
 
 
 @dataclass
@@ -68,14 +65,14 @@ def shards_dir(root: Path) -> Path:
 
 
 def _writer(root: Path, req: CollectRequest):
-    from ilkit.collectors.highway.expert import Expert
-    from ilkit.datasets.schema import SCHEMA_VERSION, driving_features
     from ilkit.datasets.writer import EpisodeWriter
 
-    meta = {"schema_version": SCHEMA_VERSION, "fps": FPS, "robot_type": ROBOT_TYPE,
-            "scenarios": {s: get_scenario(s).full_config(req.config) for s in req.scenarios},
-            "expert": {"name": Expert.name, "version": Expert.version}, "images": req.images}
-    return EpisodeWriter(root, req.repo_id, driving_features(images=req.images), FPS, ROBOT_TYPE,
+    sim = simulator(req.scenarios)
+    expert = sim.make_expert()
+    meta = {"schema_version": sim.SCHEMA_VERSION, "simulator": sim.NAME, "fps": sim.FPS, "robot_type": sim.ROBOT_TYPE,
+            "scenarios": {s: sim.scenario_config(s, req.config) for s in req.scenarios},
+            "expert": {"name": expert.name, "version": expert.version}, "images": req.images}
+    return EpisodeWriter(root, req.repo_id, sim.features(images=req.images), sim.FPS, sim.ROBOT_TYPE,
                          use_videos=req.images, collection_meta=meta)
 
 
@@ -103,24 +100,20 @@ def _run_worker(req: CollectRequest, root: Path, quota: int, first: int, stride:
 
 
 def _drive(req: CollectRequest, writer, quota: int, first: int, stride: int, queue) -> None:
-    from ilkit.collectors.episode import run_episode
-    from ilkit.collectors.highway.env import DrivingEnv
-    from ilkit.collectors.highway.expert import Expert
-    from ilkit.datasets.schema import flatten
-
-    envs: dict[str, DrivingEnv] = {}
-    expert = Expert()
+    sim = simulator(req.scenarios)
+    envs: dict[str, Any] = {}
+    expert = sim.make_expert()
     attempt, done = first, 0
     while done < quota:
         scenario = req.scenarios[attempt % len(req.scenarios)]
-        env = envs.get(scenario) or envs.setdefault(scenario, DrivingEnv(scenario, req.images, req.config))
+        env = envs.get(scenario) or envs.setdefault(scenario, sim.make_env(scenario, req.images, req.config))
         seed = req.seed + attempt
-        ep = run_episode(env, expert, seed)
+        ep = sim.run_episode(env, expert, seed)
         if not ep.finite:
             warnings.warn(f"dropped episode (attempt {attempt}, {scenario}, seed {seed}): non-finite values")
             queue.put(("dropped", scenario, 0, ""))
         else:
-            writer.add_episode([flatten(f) for f in ep.frames], task=get_scenario(scenario).description, episode_meta={
+            writer.add_episode([sim.storage(f) for f in ep.frames], task=sim.description(scenario), episode_meta={
                 "attempt": attempt, "scenario": scenario, "seed": seed, "env_config": env.config,
                 "expert": expert.name, "expert_version": expert.version, "outcome": ep.outcome,
                 "length": len(ep.frames), "return": ep.ret, "images": req.images},
@@ -163,8 +156,9 @@ def merge_shards(root: Path, repo_id: str) -> int:
 def collect(req: CollectRequest) -> CollectReport:
     from tqdm import tqdm
 
+    sim = simulator(req.scenarios)
     for s in req.scenarios:
-        get_scenario(s)
+        sim.scenario_config(s, req.config)
     root = req.root
     if root.exists() and not req.resume:
         raise FileExistsError(f"{root} already exists; pass --resume to continue it, or choose a new --root")

@@ -33,6 +33,9 @@ ILKIT_COLLECTION = "meta/ilkit_collection.json"
 _IMMUTABLE = ("data/", "videos/", "meta/episodes/")
 _RENAME_EXCHANGE = 2
 _ONE_EPISODE_PER_FILE_MB = 1e-6
+# Frames are added far faster than real time; LeRobot's default queue (30) drops frames when the encoder
+# lags (a busy CPU), which would misalign video and data. A whole episode fits in this one.
+_ENCODER_QUEUE = 8192
 
 
 def exchange(a: Path, b: Path) -> None:
@@ -124,11 +127,13 @@ class EpisodeWriter:
         shutil.rmtree(self.work, ignore_errors=True)
         if self.root.exists():
             publish(self.root, self.work)
-            self.ds = LeRobotDataset.resume(repo_id, root=self.work, streaming_encoding=use_videos)
+            self.ds = LeRobotDataset.resume(repo_id, root=self.work, streaming_encoding=use_videos,
+                                            encoder_queue_maxsize=_ENCODER_QUEUE)
         else:
             self.ds = LeRobotDataset.create(repo_id, fps=fps, features=features, root=self.work,
                                             robot_type=robot_type, use_videos=use_videos,
-                                            streaming_encoding=use_videos, metadata_buffer_size=1)
+                                            streaming_encoding=use_videos, metadata_buffer_size=1,
+                                            encoder_queue_maxsize=_ENCODER_QUEUE)
             (self.work / ILKIT_COLLECTION).write_text(json.dumps(to_jsonable(collection_meta), indent=2))
         self.ds.meta._metadata_buffer_size = 1
         self.ds.meta.update_chunk_settings(data_files_size_in_mb=_ONE_EPISODE_PER_FILE_MB,

@@ -159,7 +159,7 @@ def run_episode(env, policy: EvalPolicy, scene: Scene) -> EpisodeLog:
         dist.append(route_distance(env))
         if terminated or truncated:
             break
-    from ilkit.collectors.episode import outcome_of
+    from ilkit.collectors.highway.collector import outcome_of
 
     return EpisodeLog(scene, policy.name, np.asarray(states), np.asarray(actions), agents, np.asarray(dist),
                       np.asarray(lat), np.asarray(step_s), collision=bool(info["crashed"]),
