@@ -189,6 +189,36 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_dagger(args: argparse.Namespace) -> int:
+    from ilkit.collectors.simulators import UnknownScenarioError, simulator
+    from ilkit.policies.dagger import DaggerRequest, dagger
+    from ilkit.policies.train import POLICY_TYPES, TrainError
+
+    scenarios = [s.strip() for s in args.env.split(",") if s.strip()]
+    try:
+        simulator(scenarios)
+    except UnknownScenarioError as e:
+        fail(str(e))
+    if args.policy not in POLICY_TYPES:
+        fail(f"unknown policy {args.policy!r}; choose from: {', '.join(POLICY_TYPES)}")
+    request = DaggerRequest(scenarios, args.policy, Path(args.output).expanduser().resolve(), args.iterations,
+                            args.expert_episodes, args.episodes_per_iteration, args.steps, args.seed,
+                            args.batch_size, args.workers, images=args.images,
+                            config=parse_overrides(args.env_set), policy_overrides=parse_overrides(args.set))
+    try:
+        checkpoints = dagger(request)
+    except (TrainError, ValueError) as e:
+        fail(str(e))
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: completed episodes and iterations are kept in {request.output}; "
+              "rerun the same command to continue", file=sys.stderr)
+        return 130
+    for k, ckpt in enumerate(checkpoints):
+        print(f"iteration {k}: {ckpt}")
+    print(f"dataset: {request.output / 'dataset'}")
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     output = Path(args.output).expanduser().resolve()
     if args.name == "ccil-toy":
@@ -336,6 +366,23 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a highway-env config entry for seed scenes, e.g. --set duration=10")
     e.set_defaults(func=cmd_eval)
+    d = sub.add_parser("dagger", help="DAgger: expert data, train, student rollouts labelled by the expert, "
+                                      "aggregate, retrain (any policy, any scenario with an expert)")
+    d.add_argument("--env", required=True, help=f"scenario(s), comma-separated: {', '.join(SCENARIO_NAMES)}")
+    d.add_argument("--policy", required=True, help="policy type, e.g. safe_drone_il or bc")
+    d.add_argument("--iterations", type=int, required=True, help="DAgger iterations after the expert-only one")
+    d.add_argument("--output", required=True, help="folder for dataset/ and iter-<k>/ (re-running continues it)")
+    d.add_argument("--expert-episodes", type=int, default=50, help="expert episodes of iteration 0 (default 50)")
+    d.add_argument("--episodes-per-iteration", type=int, default=20, help="student episodes per iteration (default 20)")
+    d.add_argument("--steps", type=int, default=2000, help="training steps per iteration (default 2000)")
+    d.add_argument("--batch-size", type=int, default=256, help="batch size (default 256)")
+    d.add_argument("--workers", type=int, default=1, help="collection processes (default 1)")
+    d.add_argument("--seed", type=int, default=0, help="seed of the first expert episode (default 0)")
+    d.add_argument("--images", action="store_true", help="also record the camera (off by default)")
+    d.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a policy config field")
+    d.add_argument("--env-set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario config entry")
+    d.set_defaults(func=cmd_dagger)
+
     b = sub.add_parser("bench", help="reproduce a paper's experiment: ccil-toy (Fig. 6), ccil (Tables I, II, IV)")
     b.add_argument("name", choices=("ccil-toy", "ccil"), help="which benchmark")
     b.add_argument("--output", required=True, help="output folder (ccil: re-running it reuses finished runs)")

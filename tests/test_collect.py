@@ -163,8 +163,8 @@ def test_non_finite_episode_is_dropped_and_replaced(tmp_path, monkeypatch):
     real = episode_mod.run_episode
     calls = []
 
-    def poisoned(env, expert, seed):
-        ep = real(env, expert, seed)
+    def poisoned(env, expert, seed, student=None):
+        ep = real(env, expert, seed, student=student)
         calls.append(seed)
         if len(calls) == 1:
             ep.frames[2]["observation.state"][0] = np.nan

@@ -33,6 +33,8 @@ class CollectRequest:
     resume: bool = False
     seed: int = 0
     config: dict[str, Any] = field(default_factory=dict)
+    student: Path | None = None  # a policy checkpoint that drives while the expert labels (DAgger)
+    episode_meta: dict[str, Any] = field(default_factory=dict)  # added to every episode's log entry
 
 
 @dataclass
@@ -99,16 +101,36 @@ def _run_worker(req: CollectRequest, root: Path, quota: int, first: int, stride:
     writer.close(compact_files=compact)
 
 
+def student_driver(policy, env, task: str):
+    """A frame -> action callable running a loaded policy (`ilkit.eval.policies.EvalPolicy`) in `env`;
+    waypoint outputs of driving policies go through the tracker."""
+    from ilkit.eval.rollout import infer, to_control
+
+    keys = set(policy.input_features) or None
+    policy.policy.reset()
+
+    def drive(frame: dict[str, Any]):
+        out = infer(policy, frame, task, keys)
+        return out if out.shape == (3,) else to_control(out, frame["observation.state"], env.dt)
+    return drive
+
+
 def _drive(req: CollectRequest, writer, quota: int, first: int, stride: int, queue) -> None:
     sim = simulator(req.scenarios)
     envs: dict[str, Any] = {}
     expert = sim.make_expert()
+    student = None
+    if req.student is not None:
+        from ilkit.eval.policies import load_policy
+
+        student = load_policy(req.student)
     attempt, done = first, 0
     while done < quota:
         scenario = req.scenarios[attempt % len(req.scenarios)]
         env = envs.get(scenario) or envs.setdefault(scenario, sim.make_env(scenario, req.images, req.config))
         seed = req.seed + attempt
-        ep = sim.run_episode(env, expert, seed)
+        driver = None if student is None else student_driver(student, env, sim.description(scenario))
+        ep = sim.run_episode(env, expert, seed, student=driver)
         if not ep.finite:
             warnings.warn(f"dropped episode (attempt {attempt}, {scenario}, seed {seed}): non-finite values")
             queue.put(("dropped", scenario, 0, ""))
@@ -116,7 +138,8 @@ def _drive(req: CollectRequest, writer, quota: int, first: int, stride: int, que
             writer.add_episode([sim.storage(f) for f in ep.frames], task=sim.description(scenario), episode_meta={
                 "attempt": attempt, "scenario": scenario, "seed": seed, "env_config": env.config,
                 "expert": expert.name, "expert_version": expert.version, "outcome": ep.outcome,
-                "length": len(ep.frames), "return": ep.ret, "images": req.images},
+                "length": len(ep.frames), "return": ep.ret, "images": req.images,
+                "driver": "expert" if student is None else f"student:{req.student}", **req.episode_meta},
                 msg=("episode", scenario, len(ep.frames), ep.outcome))
             done += 1
         attempt += stride

@@ -90,6 +90,23 @@ def to_jsonable(obj: Any) -> Any:
     return obj
 
 
+def _fix_episode_meta_locations(root: Path) -> None:
+    """Point each episode's `meta/episodes/{chunk,file}_index` at the metadata file that holds it.
+
+    LeRobot 0.6's `aggregate_datasets` copies these columns from the sources unchanged, so after merging
+    one-episode files they name files that no longer exist; `LeRobotDataset.resume` then continues the
+    numbering from them and the next aggregation fails on the missing file."""
+    import pandas as pd
+
+    for path in sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet")):
+        df = pd.read_parquet(path)
+        chunk, file = int(path.parent.name.split("-")[1]), int(path.stem.split("-")[1])
+        if (df["meta/episodes/chunk_index"] != chunk).any() or (df["meta/episodes/file_index"] != file).any():
+            df["meta/episodes/chunk_index"] = chunk
+            df["meta/episodes/file_index"] = file
+            df.to_parquet(path, index=False)
+
+
 def compact(root: Path, repo_id: str, sources: list[Path] | None = None) -> None:
     """Rewrite `sources` (default: `root` itself) into `root` with LeRobot's default file sizes, atomically."""
     from lerobot.datasets.aggregate import aggregate_datasets
@@ -98,6 +115,7 @@ def compact(root: Path, repo_id: str, sources: list[Path] | None = None) -> None
     out = root.parent / f".{root.name}.ilkit-compact"
     shutil.rmtree(out, ignore_errors=True)
     aggregate_datasets([repo_id] * len(sources), repo_id, roots=sources, aggr_root=out)
+    _fix_episode_meta_locations(out)
     log = [e for src in sources for e in read_episode_log(src)]
     for i, e in enumerate(log):
         e["episode_index"] = i

@@ -122,7 +122,8 @@ def to_control(action: np.ndarray, state: np.ndarray, dt: float) -> np.ndarray:
     raise ValueError(f"policy output must be (1, 2) controls or (1, K, 2|3) waypoints, got {(1, *a.shape)}")
 
 
-def _infer(policy: EvalPolicy, obs: dict[str, np.ndarray], task: str, keys: set[str] | None) -> np.ndarray:
+def infer(policy: EvalPolicy, obs: dict[str, np.ndarray], task: str, keys: set[str] | None) -> np.ndarray:
+    """One observation (dataset keys) through the pre-processor, `select_action` and post-processor: (D...)."""
     import torch
 
     batch = make_batch(obs, task, keys)
@@ -147,7 +148,7 @@ def run_episode(env, policy: EvalPolicy, scene: Scene) -> EpisodeLog:
     actions, lat, step_s = [], [], []
     while True:
         t0 = time.perf_counter()
-        control = to_control(_infer(policy, obs, task, keys), obs["observation.state"], env.dt)
+        control = to_control(infer(policy, obs, task, keys), obs["observation.state"], env.dt)
         t1 = time.perf_counter()
         obs, _, terminated, truncated, info = env.step(control)
         t2 = time.perf_counter()

@@ -18,7 +18,7 @@ from contextlib import ExitStack
 from pathlib import Path
 from unittest import mock
 
-POLICY_TYPES = ("bc", "bc_perturb", "ccil")
+POLICY_TYPES = ("bc", "bc_perturb", "ccil", "safe_drone_il")
 
 
 class TrainError(Exception):
@@ -29,6 +29,7 @@ def _register_policies() -> None:
     import ilkit.policies.bc  # noqa: F401  (registers "bc")
     import ilkit.policies.bc_perturb  # noqa: F401  (registers "bc_perturb")
     import ilkit.policies.ccil  # noqa: F401  (registers "ccil")
+    import ilkit.policies.safe_drone_il  # noqa: F401  (registers "safe_drone_il")
 
 
 class TrainingWindows:
