@@ -1,5 +1,7 @@
 """`ilkit viz`: one episode of an ilkit dataset in Rerun: top-down scene, camera, and time series.
 
+Driving datasets are drawn here; drone datasets are dispatched to `ilkit.eval.drone_viz` (`log_episode`).
+
 World frame as in the dataset (highway-env's: x right, y down, metres), which matches the y-down default
 of Rerun's 2D view. Rerun 0.33's `Boxes2D` has no rotation, so oriented vehicle boxes are drawn as closed
 `LineStrips2D` rectangles whose corners are computed from the heading.
@@ -117,7 +119,14 @@ def _log_scene(data: dict[str, np.ndarray], i: int) -> None:
 def log_episode(root: Path, repo_id: str, episode: int, save: Path | None = None) -> None:
     """Log episode `episode` to Rerun: saved to `save` (.rrd, headless), else streamed to a spawned viewer.
 
-    Raises DatasetError for a bad dataset or episode, ViewerError when no viewer can be spawned."""
+    Raises DatasetError for a bad dataset or episode, ViewerError when no viewer can be spawned.
+    Drone datasets (simulator `pybullet`) go to `ilkit.eval.drone_viz` (3-D site, LiDAR, risk plots)."""
+    from ilkit.eval.drone_viz import is_drone_dataset
+
+    if is_drone_dataset(root):
+        from ilkit.eval.drone_viz import log_episode as log_drone_episode
+
+        return log_drone_episode(root, repo_id, episode, save=save)
     import rerun as rr
 
     if save is None:
