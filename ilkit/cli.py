@@ -221,6 +221,19 @@ def cmd_dagger(args: argparse.Namespace) -> int:
 
 def cmd_bench(args: argparse.Namespace) -> int:
     output = Path(args.output).expanduser().resolve()
+    if args.name == "drone":
+        from ilkit.bench.drone import DroneBenchRequest, run_drone_bench
+        from ilkit.policies.train import TrainError
+
+        if args.workers < 1:
+            fail("--workers must be >= 1")
+        try:
+            run_drone_bench(DroneBenchRequest(output, args.size, args.workers, args.seed))
+        except (TrainError, ValueError) as e:
+            fail(str(e))
+        print((output / "drone_tables.md").read_text())
+        print(f"wrote {output}/{{drone_tables.md, drone_results.json, min_clearance.png, eval.json, expert/, runs/, dagger/}}")
+        return 0
     if args.name == "ccil-toy":
         from ilkit.bench.ccil_toy import run_toy
 
@@ -383,10 +396,11 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--env-set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario config entry")
     d.set_defaults(func=cmd_dagger)
 
-    b = sub.add_parser("bench", help="reproduce a paper's experiment: ccil-toy (Fig. 6), ccil (Tables I, II, IV)")
-    b.add_argument("name", choices=("ccil-toy", "ccil"), help="which benchmark")
+    b = sub.add_parser("bench", help="reproduce a paper's experiment: ccil-toy (Fig. 6), ccil (Tables I, II, IV), "
+                                     "drone (safe drone IL, Table 1)")
+    b.add_argument("name", choices=("ccil-toy", "ccil", "drone"), help="which benchmark")
     b.add_argument("--output", required=True, help="output folder (ccil: re-running it reuses finished runs)")
-    b.add_argument("--size", default="small", help="ccil: small (CPU, default), full (the GPU protocol)")
+    b.add_argument("--size", default="small", help="ccil, drone: small (CPU, default), full (the paper's protocol)")
     b.add_argument("--dataset", help="ccil: use this dataset instead of collecting one")
     b.add_argument("--device", default="cpu", help="ccil: torch device (default cpu)")
     b.add_argument("--ablations", help="ccil: Table II rows to run, comma-separated labels or 'all' "
@@ -395,7 +409,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ccil: processes for collection, training runs and evaluation (default 2, one thread each)")
     b.add_argument("--inits", type=int, default=100, help="ccil-toy: random initialisations per method (default 100)")
     b.add_argument("--steps", type=int, help="ccil-toy: training steps (default 10000)")
-    b.add_argument("--seed", type=int, default=0, help="ccil-toy: seed (default 0)")
+    b.add_argument("--seed", type=int, default=0, help="ccil-toy, drone: seed (default 0)")
     b.set_defaults(func=cmd_bench)
 
     m = sub.add_parser("import", help="import robot logs (MCAP: ROS 2 CDR, Foxglove protobuf/JSON) as a dataset")
