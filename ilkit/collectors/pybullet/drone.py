@@ -82,10 +82,11 @@ def risk_label(d_min: float | np.ndarray, gamma: float = 2.0):
 class DroneSim:
     """One PyBullet DIRECT client holding a site and the drone sphere."""
 
-    def __init__(self) -> None:
+    def __init__(self, visual: bool = False) -> None:
         import pybullet as p
 
         self.p = p
+        self.visual = visual
         self.client = p.connect(p.DIRECT)
         self.obstacles: list[int] = []
         self.drone = -1
@@ -94,7 +95,7 @@ class DroneSim:
     def load(self, layout: SiteLayout) -> None:
         p = self.p
         p.resetSimulation(physicsClientId=self.client)
-        self.obstacles = load_site(self.client, layout)
+        self.obstacles = load_site(self.client, layout, visual=self.visual)
         sphere = p.createCollisionShape(p.GEOM_SPHERE, radius=DRONE_RADIUS, physicsClientId=self.client)
         self.drone = p.createMultiBody(baseMass=0, baseCollisionShapeIndex=sphere, basePosition=[0, 0, -5],
                                        physicsClientId=self.client)

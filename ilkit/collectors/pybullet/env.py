@@ -58,7 +58,20 @@ def full_config(overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     if unknown:
         raise ScenarioError(f"unknown drone-construction setting(s) {', '.join(unknown)}; "
                             f"known: {', '.join(DEFAULT_CONFIG)}")
-    return {**DEFAULT_CONFIG, **overrides}
+    cfg = {**DEFAULT_CONFIG, **overrides}
+    if cfg["fps"] != FPS:
+        raise ScenarioError(f"fps is fixed at {FPS} (datasets declare it; the LiDAR and the expert run at it)")
+    positive = [k for k in ("v_limit", "success_radius", "time_limit_s", "altitude_kp", "altitude_v_max")
+                if not isinstance(cfg[k], (int, float)) or cfg[k] <= 0]
+    if positive:
+        raise ScenarioError(f"drone-construction setting(s) {', '.join(positive)} must be positive numbers")
+    lo, hi = cfg["goal_distance"]
+    if not 0 < lo <= hi:
+        raise ScenarioError(f"goal_distance must be [min, max] with 0 < min <= max, got {cfg['goal_distance']}")
+    mix = cfg["spawn_mix"]
+    if len(mix) != 3 or min(mix) < 0 or sum(mix) <= 0:
+        raise ScenarioError(f"spawn_mix must be 3 non-negative weights (bay, above debris, anywhere), got {mix}")
+    return cfg
 
 
 def altitude_pid(z: float, z_target: float, kp: float = ALTITUDE_KP, v_max: float = ALTITUDE_V_MAX) -> float:
@@ -119,7 +132,7 @@ class DroneConstructionEnv(gym.Env):
         self.images = images
         self.dt = 1.0 / self.config["fps"]
         self.max_steps = int(round(self.config["time_limit_s"] * self.config["fps"]))
-        self.sim = DroneSim()
+        self.sim = DroneSim(visual=images)
         self.site_seed: int | None = None
         box = lambda n: gym.spaces.Box(-np.inf, np.inf, (n,), np.float32)  # noqa: E731
         spaces = {"position": box(3), "velocity": box(3), "goal": box(3), "goal_delta": box(3),

@@ -16,7 +16,8 @@ altitude slice (`slice_points`, the same slice as the policy's patch): a return 
 drone's height is a wall, anything further above or below cannot be hit at constant altitude. Steps are covariant, as in CHOMP: v <- v - eta M^-1 grad U with M the smoothness metric,
 then every v_k is clipped to `v_max`. Starts are the last plan and the straight line to the goal; when
 the drone stalls (less than `stall_progress` m closer to the goal over `stall_s`) or neither start is
-collision-free, fans at +-30/60/90/135 and 180 deg join them (multi-start restarts). The collision-free plan ending
+collision-free, fans at +-30/60/90/135 and 180 deg join them (multi-start restarts) and the obstacle
+margin shrinks to `stall_epsilon`, so that gaps the full margin holds the drone off become passable. The collision-free plan ending
 closest to the goal is flown, the last plan winning ties within `hysteresis` metres (picking by total cost
 fails: standing still is cheapest). Within `dock_distance` of the goal, with the straight segment to it clear by `safety`, it flies straight
 in (the obstacle margin would otherwise hold it off goals near obstacles). With no collision-free plan it brakes and backs away from the
@@ -52,14 +53,14 @@ class ChompExpert:
     def __init__(self, horizon_s: float = 2.0, waypoints: int = 12, iterations: int = 20, k_att: float = 1.5,
                  k_rep: float = 0.8, w_obs: float = 30.0, w_smooth: float = 0.5, epsilon: float = 0.4,
                  v_max: float = 1.0, a_max: float = 3.0, step: float = 0.25, hysteresis: float = 0.3,
-                 safety: float = 0.05, dock_distance: float = 1.0, escape_speed: float = 0.3, stall_s: float = 1.0, stall_progress: float = 0.3,
+                 safety: float = 0.05, stall_epsilon: float = 0.2, dock_distance: float = 1.0, escape_speed: float = 0.3, stall_s: float = 1.0, stall_progress: float = 0.3,
                  fan_deg: tuple[float, ...] = (30.0, -30.0, 60.0, -60.0, 90.0, -90.0, 135.0, -135.0, 180.0)) -> None:
         self.K, self.tau = waypoints, horizon_s / waypoints
         self.iterations, self.k_att, self.k_rep = iterations, k_att, k_rep
         self.w_obs, self.w_smooth, self.eps = w_obs, w_smooth, epsilon
         self.v_max, self.a_max, self.step, self.hysteresis, self.safety = v_max, a_max, step, hysteresis, safety
         self.stall_s, self.stall_progress, self.escape_speed = stall_s, stall_progress, escape_speed
-        self.dock_distance = dock_distance
+        self.dock_distance, self.stall_epsilon = dock_distance, stall_epsilon
         self.fans = np.deg2rad(np.asarray(fan_deg))
         first_diff = np.eye(waypoints) - np.eye(waypoints, k=-1)
         hessian = 2 * w_smooth / self.tau ** 2 * first_diff.T @ first_diff  # of U_smooth in v
@@ -95,18 +96,19 @@ class ChompExpert:
         return (dn - DRONE_RADIUS).reshape(w.shape[:2]), (vec / np.maximum(dn, 1e-9)[:, None]).reshape(w.shape)
 
     def optimise(self, p: np.ndarray, v0: np.ndarray, g: np.ndarray, points: np.ndarray,
-                 fans: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 fans: bool = False, eps: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """All starts after the covariant iterations: velocities (M, K, 2), positions (M, K, 2), clearance (M, K).
 
         `points` are the slice returns' xy."""
-        reach = self.v_max * self.K * self.tau + self.eps + DRONE_RADIUS
+        eps = self.eps if eps is None else eps
+        reach = self.v_max * self.K * self.tau + eps + DRONE_RADIUS
         points = points[np.linalg.norm(points - p[:2], axis=1) <= reach]
         v = self._starts(p, g, fans)
         tau = self.tau
         for _ in range(self.iterations):
             w = p[:2] + tau * np.einsum("kj,mjd->mkd", self.cum, v)
             d, grad_d = self._distance(w, points)
-            _, dc = chomp_cost(d, self.eps)
+            _, dc = chomp_cost(d, eps)
             grad_w = self.w_obs * self.k_rep * dc[..., None] * grad_d + self.k_att * self._pull(w, g)
             grad_v = tau * np.einsum("kj,mkd->mjd", self.cum, grad_w)
             prev = np.concatenate([np.broadcast_to(v0[:2], (len(v), 1, 2)), v[:, :-1]], 1)
@@ -157,10 +159,11 @@ class ChompExpert:
         if self.route is None or not np.allclose(self.route.goal, g[:2]):
             self.reset(env)
         fans = self._stalled(float(self._remaining(p[:2], g)), 1.0 / env.dt)
-        v, w, d = self.optimise(p, env.velocity, g, points, fans)
+        eps = self.stall_epsilon if fans else self.eps
+        v, w, d = self.optimise(p, env.velocity, g, points, fans, eps)
         feasible = d.min(1) > self.safety
         if not fans and not feasible.any():
-            v, w, d = self.optimise(p, env.velocity, g, points, fans=True)
+            v, w, d = self.optimise(p, env.velocity, g, points, True, self.stall_epsilon)
             feasible = d.min(1) > self.safety
         end = self._remaining(w[:, -1], g)
         if self.plan is not None:

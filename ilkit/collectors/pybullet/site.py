@@ -165,13 +165,24 @@ def generate_site(seed: int) -> SiteLayout:
     return SiteLayout(seed, parts, np.concatenate(verts), np.concatenate(tris).astype(np.int32).reshape(-1))
 
 
-def load_site(client: int, layout: SiteLayout) -> list[int]:
-    """Create the site's static bodies in PyBullet client `client`: [mesh body, ground plane]."""
+def load_site(client: int, layout: SiteLayout, visual: bool = False) -> list[int]:
+    """Create the site's static bodies in PyBullet client `client`: [mesh body, ground plane].
+
+    `visual` adds a render shape from the same triangles (cameras see only visual shapes; the LiDAR and the
+    distance queries need none, so it is off unless images are recorded)."""
     import pybullet as p
 
-    shape = p.createCollisionShape(p.GEOM_MESH, vertices=layout.vertices.tolist(), indices=layout.indices.tolist(),
+    verts, idx = layout.vertices.tolist(), layout.indices.tolist()
+    shape = p.createCollisionShape(p.GEOM_MESH, vertices=verts, indices=idx,
                                    flags=p.GEOM_FORCE_CONCAVE_TRIMESH, physicsClientId=client)
-    mesh = p.createMultiBody(baseMass=0, baseCollisionShapeIndex=shape, physicsClientId=client)
+    look = p.createVisualShape(p.GEOM_MESH, vertices=verts, indices=idx, rgbaColor=[0.85, 0.55, 0.2, 1],
+                               physicsClientId=client) if visual else -1
+    mesh = p.createMultiBody(baseMass=0, baseCollisionShapeIndex=shape, baseVisualShapeIndex=look,
+                             physicsClientId=client)
     plane = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=client)
-    ground = p.createMultiBody(baseMass=0, baseCollisionShapeIndex=plane, physicsClientId=client)
+    ground_look = p.createVisualShape(p.GEOM_BOX, halfExtents=[SITE_SIZE / 2, SITE_SIZE / 2, 0.01],
+                                      visualFramePosition=[SITE_SIZE / 2, SITE_SIZE / 2, -0.01],
+                                      rgbaColor=[0.45, 0.45, 0.45, 1], physicsClientId=client) if visual else -1
+    ground = p.createMultiBody(baseMass=0, baseCollisionShapeIndex=plane, baseVisualShapeIndex=ground_look,
+                               physicsClientId=client)
     return [mesh, ground]
