@@ -69,9 +69,9 @@ def distance_patch(position: np.ndarray, points: np.ndarray) -> np.ndarray:
     return np.minimum(d, PATCH_CAP).astype(np.float32)
 
 
-def lidar_d_min(ranges: np.ndarray) -> float:
+def lidar_d_min(ranges: np.ndarray, radius: float = DRONE_RADIUS) -> float:
     """The spec's d_min: the shortest ray minus the drone radius, clipped at 0."""
-    return float(max(ranges.min() - DRONE_RADIUS, 0.0))
+    return float(max(ranges.min() - radius, 0.0))
 
 
 def risk_label(d_min: float | np.ndarray, gamma: float = 2.0):

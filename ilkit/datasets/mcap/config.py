@@ -8,7 +8,10 @@ from typing import Any
 
 from ilkit.datasets.mcap.extractors import EXTRACTORS
 
-FEEDS = ("ego", "agents", "image", "action", "risk", "raw")
+FEEDS = ("ego", "agents", "image", "action", "risk", "lidar", "raw")
+PROFILES = ("driving", "drone", "raw")
+LIDAR_EXTRACTORS = ("point_cloud", "laser_points")
+EGO_3D_EXTRACTORS = ("odometry_xyz", "pose_xyz")
 RISK_NAMES = ("min_dist", "ttc", "score")
 
 
@@ -36,10 +39,11 @@ class FeatureMap:
 
     @property
     def dataset_key(self) -> str:
-        """The LeRobot feature this map writes (ego/agents/risk feed the driving schema's own keys)."""
+        """The LeRobot feature this map writes (ego/agents/action/lidar feed the collectors' own keys)."""
         if self.feeds == "image":
             return self.key if self.key.startswith("observation.images.") else f"observation.images.{self.key}"
-        return {"ego": "observation.state", "agents": "observation.agents", "action": "action"}.get(self.feeds, self.key)
+        return {"ego": "observation.state", "agents": "observation.agents", "action": "action",
+                "lidar": "observation.lidar"}.get(self.feeds, self.key)
 
 
 @dataclass(frozen=True)
@@ -48,7 +52,7 @@ class ImportConfig:
     fps: int = 10
     task: str = "imported MCAP log"
     robot_type: str = "vehicle"
-    profile: str = "driving"  # driving: the collectors' full schema; raw: only the mapped features
+    profile: str = "driving"  # driving | drone: that collector's full schema; raw: only the mapped features
     stamp: str = "header"  # header (falls back to log time when absent/zero) | log
     grid: str = "uniform"  # uniform | reference
     reference: str | None = None  # feature key whose messages define the frames (grid: reference)
@@ -60,6 +64,7 @@ class ImportConfig:
     on_stale: str = "drop"  # drop (the frame; the episode is cut there) | end (the episode)
     ego_size: tuple[float, float] = (5.0, 2.0)  # m: length, width
     wheelbase: float = 2.7  # m: bicycle model for derived actions
+    radius: float = 0.18  # m: the drone's radius (drone profile: d_min = nearest return - radius)
     video: bool = False
     source: str = ""
 
@@ -123,13 +128,13 @@ def parse_config(data: Any, source: str = "<config>") -> ImportConfig:
     keys = [f.key for f in feats]
     if len(set(keys)) != len(keys):
         raise McapInputError(f"{source}: duplicate feature keys in {keys}")
-    for single in ("ego", "agents", "action"):
+    for single in ("ego", "agents", "action", "lidar"):
         if sum(f.feeds == single for f in feats) > 1:
             raise McapInputError(f"{source}: more than one feature feeds {single!r}")
     cfg = ImportConfig(
         features=feats, fps=fps, task=str(data.get("task", ImportConfig.task)),
         robot_type=str(data.get("robot_type", ImportConfig.robot_type)),
-        profile=_choice(f"{source}: profile", data.get("profile", "driving"), ("driving", "raw")),
+        profile=_choice(f"{source}: profile", data.get("profile", "driving"), PROFILES),
         stamp=_choice(f"{source}: time.stamp", time_.get("stamp", "header"), ("header", "log")),
         grid=_choice(f"{source}: time.grid", time_.get("grid", "uniform"), ("uniform", "reference")),
         reference=time_.get("reference"), tolerance=float(time_.get("tolerance", 0.2 / fps)),
@@ -138,13 +143,33 @@ def parse_config(data: Any, source: str = "<config>") -> ImportConfig:
         min_frames=int(eps.get("min_frames", 2)),
         on_stale=_choice(f"{source}: episodes.on_stale", eps.get("on_stale", "drop"), ("drop", "end")),
         ego_size=tuple(float(v) for v in ego.get("size", (5.0, 2.0))), wheelbase=float(ego.get("wheelbase", 2.7)),
+        radius=float(ego.get("radius", 0.18)),
         video=bool(data.get("video", False)), source=source)
     if cfg.grid == "reference" and cfg.reference not in keys:
         raise McapInputError(f"{source}: time.grid is 'reference' but time.reference {cfg.reference!r} "
                              f"is not a feature key ({', '.join(keys)})")
-    if cfg.profile == "driving" and not cfg.feed("ego"):
-        raise McapInputError(f"{source}: profile 'driving' needs a feature that feeds 'ego' (or set profile: raw)")
+    if cfg.profile in ("driving", "drone") and not cfg.feed("ego"):
+        raise McapInputError(f"{source}: profile {cfg.profile!r} needs a feature that feeds 'ego' (or set profile: raw)")
+    if cfg.profile == "drone":
+        _check_drone(cfg, source)
+    elif cfg.feed("lidar"):
+        raise McapInputError(f"{source}: feeds 'lidar' belongs to the drone profile (set profile: drone)")
     return cfg
+
+
+def _check_drone(cfg: ImportConfig, source: str) -> None:
+    ego, lidar = cfg.feed("ego")[0], cfg.feed("lidar")
+    if ego.extractor not in EGO_3D_EXTRACTORS:
+        raise McapInputError(f"{source}: feature {ego.key!r} (topic {ego.topic}): the drone profile needs a 3-D ego "
+                             f"extractor ({', '.join(EGO_3D_EXTRACTORS)})")
+    if not lidar or lidar[0].extractor not in LIDAR_EXTRACTORS or not lidar[0].required:
+        raise McapInputError(f"{source}: the drone profile needs one required feature that feeds 'lidar' with "
+                             f"extractor {' or '.join(LIDAR_EXTRACTORS)} (observation.lidar, patch and risk)")
+    if cfg.feed("agents") or cfg.feed("risk"):
+        raise McapInputError(f"{source}: the drone profile derives its risk from the LiDAR and has no agents; "
+                             f"drop the features that feed 'agents' or 'risk'")
+    if not cfg.radius > 0:
+        raise McapInputError(f"{source}: ego.radius must be positive, got {cfg.radius}")
 
 
 def load_config(path: Path) -> ImportConfig:

@@ -102,6 +102,31 @@ def pose_stamped(msg: Any) -> np.ndarray:
     return np.array([*_pose(get_field(msg, "pose")), np.nan, np.nan])
 
 
+def _rotate(q: Any, v: list[float]) -> list[float]:
+    """Vector v rotated by unit quaternion q (fields x, y, z, w): body frame -> world frame."""
+    x, y, z, w = (float(get_field(q, k)) for k in ("x", "y", "z", "w"))
+    u = np.array([x, y, z])
+    vec = np.asarray(v, dtype=np.float64)
+    return (vec + 2.0 * np.cross(u, np.cross(u, vec) + w * vec)).tolist()
+
+
+# 3-D ego extractors (the drone profile) return (x, y, z, vx, vy, vz, yaw) in the world frame; NaN velocity =
+# unknown (differenced later).
+
+def odometry_xyz(msg: Any) -> np.ndarray:
+    """nav_msgs/Odometry in 3-D: position, body-frame linear twist rotated to the world by the full attitude."""
+    pose = get_field(msg, "pose.pose")
+    q = get_field(pose, "orientation")
+    vel = _rotate(q, _vec3(get_field(msg, "twist.twist.linear")))
+    return np.array(_vec3(get_field(pose, "position")) + vel + [yaw_of(q)])
+
+
+def pose_xyz(msg: Any) -> np.ndarray:
+    """geometry_msgs/PoseStamped and foxglove.PoseInFrame in 3-D: position and yaw; velocity from differences."""
+    pose = get_field(msg, "pose")
+    return np.array(_vec3(get_field(pose, "position")) + [np.nan] * 3 + [yaw_of(get_field(pose, "orientation"))])
+
+
 def twist(msg: Any) -> np.ndarray:
     """geometry_msgs/Twist (cmd_vel): (linear.x m/s, angular.z rad/s) in the body frame."""
     return np.array([float(get_field(msg, "linear.x")), float(get_field(msg, "angular.z"))])
@@ -137,6 +162,30 @@ class LaserScanExtractor:
         ok = (idx >= 0) & (idx < ranges.size)
         out[ok] = ranges[idx[ok]]
         return out
+
+
+@dataclass(frozen=True)
+class LaserPointsExtractor:
+    """sensor_msgs/LaserScan as points: (x, y, 0) in the scan plane (m, sensor frame) of the returns inside
+    [range_min, range_max) at `beams` angles over [-pi, pi) (nearest beam); rows without a return are zeros."""
+
+    beams: int
+
+    def __call__(self, msg: Any) -> np.ndarray:
+        ranges = np.asarray(get_field(msg, "ranges"), dtype=np.float64)
+        if ranges.size == 0:
+            raise ExtractError("LaserScan has no ranges")
+        rmin, rmax = float(get_field(msg, "range_min")), float(get_field(msg, "range_max"))
+        a0, da = float(get_field(msg, "angle_min")), float(get_field(msg, "angle_increment"))
+        want = -math.pi + 2 * math.pi * np.arange(self.beams) / self.beams
+        idx = np.round(((want - a0) % (2 * math.pi)) / (da or 1.0)).astype(int)
+        r = np.zeros(self.beams)
+        ok = (idx >= 0) & (idx < ranges.size)
+        r[ok] = ranges[idx[ok]]
+        hit = ok & np.isfinite(r) & (r >= rmin) & (r < rmax)
+        out = np.zeros((self.beams, 3))
+        out[hit, 0], out[hit, 1] = r[hit] * np.cos(want[hit]), r[hit] * np.sin(want[hit])
+        return out.reshape(-1)
 
 
 @dataclass(frozen=True)
@@ -241,10 +290,13 @@ EXTRACTORS: dict[str, tuple[Callable[[dict], Callable[[Any], Any]], tuple[str, .
     "foxglove_odometry": (lambda o: foxglove_odometry, ("foxglove.Odometry",)),
     "pose_stamped": (lambda o: pose_stamped, ("geometry_msgs/PoseStamped",)),
     "pose_in_frame": (lambda o: pose_stamped, ("foxglove.PoseInFrame",)),
+    "odometry_xyz": (lambda o: odometry_xyz, ("nav_msgs/Odometry",)),
+    "pose_xyz": (lambda o: pose_xyz, ("geometry_msgs/PoseStamped", "foxglove.PoseInFrame")),
     "twist": (lambda o: twist, ("geometry_msgs/Twist",)),
     "twist_stamped": (lambda o: twist_stamped, ("geometry_msgs/TwistStamped",)),
     "imu": (lambda o: imu, ("sensor_msgs/Imu",)),
     "laser_scan": (lambda o: LaserScanExtractor(int(o.get("beams", 360))), ("sensor_msgs/LaserScan",)),
+    "laser_points": (lambda o: LaserPointsExtractor(int(o.get("beams", 360))), ("sensor_msgs/LaserScan",)),
     "point_cloud": (lambda o: PointCloudExtractor(int(o.get("points", 256))), ("sensor_msgs/PointCloud2",)),
     "image": (lambda o: image, ("sensor_msgs/Image",)),
     "compressed_image": (lambda o: compressed_image, ("sensor_msgs/CompressedImage", "foxglove.CompressedImage")),

@@ -110,18 +110,10 @@ def _resize(img: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return cv2.resize(img, (shape[1], shape[0]), interpolation=cv2.INTER_AREA)
 
 
-def build_frames(ep: SampledEpisode, cfg: ImportConfig, source: str) -> list[dict[str, np.ndarray]]:
-    """LeRobot frames (exact dtypes, flat structured features) of one sampled episode."""
-    from ilkit.collectors.highway import context as ctx
-    from ilkit.collectors.highway.risk import SAFE_DIST, TTC_MAX, risk_labels, risk_score
-    from ilkit.datasets.schema import flatten
-
+def mapped_columns(ep: SampledEpisode, cfg: ImportConfig, source: str) -> dict[str, Any]:
+    """Per-frame columns of the image, raw, action, risk and lidar features (the ego is the profile's)."""
     n = len(ep.times)
-    cols: dict[str, np.ndarray] = {}
-    states = None
-    if cfg.feed("ego"):
-        states = ego_states(_stack("ego", ep.values[cfg.feed("ego")[0].key], source), ep.times, cfg)
-        cols["observation.state"] = states
+    cols: dict[str, Any] = {}
     for f in cfg.features:
         vals = ep.values.get(f.key)
         if f.feeds == "image":
@@ -132,12 +124,31 @@ def build_frames(ep: SampledEpisode, cfg: ImportConfig, source: str) -> list[dic
             shape = tuple(f.options.get("shape") or first.shape[:2])
             blank = np.zeros((*shape, 3), np.uint8)
             cols[f.dataset_key] = [(_resize(v, shape) if v is not None else blank) for v in (vals or [None] * n)]
-        elif f.feeds in ("raw", "action", "risk") and vals is not None:
+        elif f.feeds in ("raw", "action", "risk", "lidar") and vals is not None:
             first = next((v for v in vals if v is not None), None)
             if first is None:
                 raise McapInputError(f"{source}: topic {f.topic}: no message at or before any frame of the episode "
                                      f"(optional feature {f.key!r})")
             cols[f.key] = _stack(f.key, [v if v is not None else np.zeros_like(first) for v in vals], source)
+    return cols
+
+
+def build_frames(ep: SampledEpisode, cfg: ImportConfig, source: str) -> list[dict[str, np.ndarray]]:
+    """LeRobot frames (exact dtypes, flat structured features) of one sampled episode."""
+    from ilkit.collectors.highway import context as ctx
+    from ilkit.collectors.highway.risk import SAFE_DIST, TTC_MAX, risk_labels, risk_score
+    from ilkit.datasets.schema import flatten
+
+    if cfg.profile == "drone":
+        from ilkit.datasets.mcap.drone import build_drone_frames
+
+        return build_drone_frames(ep, cfg, source)
+    n = len(ep.times)
+    cols = mapped_columns(ep, cfg, source)
+    states = None
+    if cfg.feed("ego"):
+        states = ego_states(_stack("ego", ep.values[cfg.feed("ego")[0].key], source), ep.times, cfg)
+        cols["observation.state"] = states
     act = cfg.feed("action")
     if act and act[0].key in cols:  # an absent optional action topic: derived below (driving profile)
         a = cols.pop(act[0].key)
@@ -209,7 +220,12 @@ def features_of(frames: list[dict[str, np.ndarray]], cfg: ImportConfig) -> dict[
     """LeRobot `features` for imported frames: the driving schema plus the mapped extra features."""
     from ilkit.datasets.schema import driving_features
 
-    base = driving_features(images=False) if cfg.profile == "driving" else {}
+    if cfg.profile == "drone":
+        from ilkit.collectors.pybullet.collector import features as drone_features
+
+        base = drone_features(images=False)
+    else:
+        base = driving_features(images=False) if cfg.profile == "driving" else {}
     names = {f.dataset_key: list(f.names) or None for f in cfg.features}
     out = {}
     for k, v in frames[0].items():
