@@ -221,6 +221,8 @@ def cmd_dagger(args: argparse.Namespace) -> int:
 
 def cmd_bench(args: argparse.Namespace) -> int:
     output = Path(args.output).expanduser().resolve()
+    if args.set and args.name != "drone":
+        fail("--set applies to the drone bench only (ccil ablations: --ablations)")
     if args.name == "drone":
         from ilkit.bench.drone import DroneBenchRequest, run_drone_bench
         from ilkit.policies.train import TrainError
@@ -228,7 +230,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         if args.workers < 1:
             fail("--workers must be >= 1")
         try:
-            run_drone_bench(DroneBenchRequest(output, args.size, args.workers, args.seed))
+            run_drone_bench(DroneBenchRequest(output, args.size, args.workers, args.seed,
+                                              policy=parse_overrides(args.set)))
         except (TrainError, ValueError) as e:
             fail(str(e))
         print((output / "drone_tables.md").read_text())
@@ -410,6 +413,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--inits", type=int, default=100, help="ccil-toy: random initialisations per method (default 100)")
     b.add_argument("--steps", type=int, help="ccil-toy: training steps (default 10000)")
     b.add_argument("--seed", type=int, default=0, help="ccil-toy, drone: seed (default 0)")
+    b.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="drone: override a policy config field of every student, e.g. --set lambda2=0.0005")
     b.set_defaults(func=cmd_bench)
 
     m = sub.add_parser("import", help="import robot logs (MCAP: ROS 2 CDR, Foxglove protobuf/JSON) as a dataset")

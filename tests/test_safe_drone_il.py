@@ -184,7 +184,7 @@ def test_tiny_drone_bench_writes_table_one(tmp_path):
     from ilkit.bench.drone import METHODS, DroneBenchRequest, run_drone_bench
 
     out = tmp_path / "bench"
-    summary = run_drone_bench(DroneBenchRequest(out, "tiny", workers=1, config=SHORT))
+    summary = run_drone_bench(DroneBenchRequest(out, "tiny", workers=1, config=SHORT, policy={"lambda2": 0.5}))
     table = (out / "drone_tables.md").read_text()
     for method in METHODS:
         assert method in table
@@ -192,3 +192,7 @@ def test_tiny_drone_bench_writes_table_one(tmp_path):
         assert s["episodes"] == 2 and 0 <= s["success"] <= 1 and math.isfinite(s["min_clearance"])
     assert summary["checkpoints"]["BC + CVaR + CBF"].endswith("iter-0/checkpoints/last/pretrained_model")
     assert (out / "min_clearance.png").stat().st_size > 0
+    for method in ("Vanilla BC", "Ours (BC + CVaR + CBF + DAgger)"):  # policy overrides reach every student
+        cfg = json.loads((Path(summary["checkpoints"][method]) / "config.json").read_text())
+        assert cfg["lambda2"] == 0.5 and cfg["variant"] in ("bc", "bc_cvar_cbf")
+    assert summary["policy_overrides"] == {"lambda2": 0.5}

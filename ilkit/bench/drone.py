@@ -58,6 +58,7 @@ class DroneBenchRequest:
     workers: int = 2
     seed: int = 0
     config: dict[str, Any] | None = None  # scenario overrides (tests shorten episodes)
+    policy: dict[str, Any] | None = None  # policy config overrides for every student (e.g. lambda2)
 
 
 def _threads_one() -> None:
@@ -67,7 +68,7 @@ def _threads_one() -> None:
 
 
 def _train_static(args: tuple) -> str:
-    variant, root, run, size, seed = args
+    variant, root, run, size, seed, policy = args
     _threads_one()
     from ilkit.policies.dagger import _finished
     from ilkit.policies.train import train
@@ -77,7 +78,7 @@ def _train_static(args: tuple) -> str:
         return str(done)
     shutil.rmtree(run, ignore_errors=True)
     return str(train("safe_drone_il", Path(root), f"local/{Path(root).name}", size.steps, Path(run), seed=seed,
-                     batch_size=size.batch_size, policy_overrides={"variant": variant}))
+                     batch_size=size.batch_size, policy_overrides={**policy, "variant": variant}))
 
 
 def _dagger(req: DroneBenchRequest, size: DroneBenchSize, expert: Path) -> list[Path]:
@@ -89,7 +90,8 @@ def _dagger(req: DroneBenchRequest, size: DroneBenchSize, expert: Path) -> list[
         shutil.copytree(expert, out / "dataset")
     return dagger(DaggerRequest(["drone-construction"], "safe_drone_il", out, size.iterations, size.expert_episodes,
                                 size.episodes_per_iteration, size.steps, req.seed, size.batch_size, req.workers,
-                                config=dict(req.config or {}), policy_overrides={"variant": "bc_cvar_cbf"}))
+                                config=dict(req.config or {}),
+                                policy_overrides={**(req.policy or {}), "variant": "bc_cvar_cbf"}))
 
 
 def _evaluate_chunk(args: tuple) -> list[dict[str, Any]]:
@@ -201,7 +203,8 @@ def run_drone_bench(req: DroneBenchRequest) -> dict[str, Any]:
                                images=False, resume=expert.exists(), seed=req.seed, config=dict(req.config or {}),
                            episode_meta={"dagger_iteration": 0}))
     runs = req.output / "runs"
-    jobs = [(VARIANT_OF[m], str(expert), str(runs / VARIANT_OF[m]), size, req.seed) for m in VARIANT_OF]
+    jobs = [(VARIANT_OF[m], str(expert), str(runs / VARIANT_OF[m]), size, req.seed, dict(req.policy or {}))
+            for m in VARIANT_OF]
     with mp.get_context("spawn").Pool(max(1, min(req.workers, len(jobs))), maxtasksperchild=1) as pool:
         static = dict(zip(VARIANT_OF, map(Path, pool.map(_train_static, jobs))))
     dagger_ckpts = _dagger(req, size, expert)
@@ -212,7 +215,7 @@ def run_drone_bench(req: DroneBenchRequest) -> dict[str, Any]:
     paper15 = _summaries(results, dt, PAPER_EPISODES)
     full = _summaries(results, dt, None)
     (req.output / "drone_tables.md").write_text(_tables(paper15, full, size.eval_episodes))
-    summary = {"size": asdict(size), "checkpoints": {m: str(c) for m, c in checkpoints.items()},
+    summary = {"size": asdict(size), "policy_overrides": req.policy or {}, "checkpoints": {m: str(c) for m, c in checkpoints.items()},
                "table1_first15": paper15, "all_seeds": full, "paper": PAPER}
     (req.output / "drone_results.json").write_text(json.dumps(summary, indent=2))
     _clearance_plot(results, req.output / "min_clearance.png")
