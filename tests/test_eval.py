@@ -140,6 +140,32 @@ def test_eval_writes_all_outputs(tmp_path):
         blob = (out / png).read_bytes()
         assert blob.startswith(b"\x89PNG") and len(blob) > 5000
     _verify_rrd(out / "rollouts.rrd")
+    _check_rollouts_mcap(out / "rollouts.mcap", data)
+
+
+def _check_rollouts_mcap(path: Path, data: dict) -> None:
+    """Foxglove topics per scene and method, one pose per frame (steps + 1), decodable with the mcap readers."""
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        channels = {c.topic: c for c in reader.get_summary().channels.values()}
+        counts = reader.get_summary().statistics.channel_message_counts
+        poses = {}
+        for _, channel, message, decoded in reader.iter_decoded_messages(topics=["/roundabout_seed3/coast/ego"]):
+            poses[message.log_time] = (decoded.pose.position.x, decoded.pose.position.y)
+    for k, scene in enumerate(data["scenes"]):
+        name = f"{scene['scenario']}_seed{scene['seed']}"
+        assert counts[channels[f"/{name}/map"].id] == 1
+        for method, info in data["methods"].items():
+            episode = info["runs"][0]["episodes"][k]
+            for topic, n in (("ego", episode["steps"] + 1), ("scene", episode["steps"] + 1),
+                             ("action", episode["steps"]), ("outcome", 1)):
+                assert counts[channels[f"/{name}/{method}/{topic}"].id] == n, (name, method, topic)
+    times = sorted(poses)
+    assert times[0] == 0 and times[1] == 100_000_000  # 10 Hz from t = 0
+    assert all(np.isfinite(p).all() for p in poses.values())
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""`ilkit eval`: closed-loop evaluation of checkpoints, writing metrics.json, results.md, plots and an .rrd.
+"""`ilkit eval`: closed-loop evaluation of checkpoints, writing metrics.json, results.md, plots, an .rrd and an .mcap.
 
 Checkpoints given with the same label (the policy type unless `LABEL=PATH` is used) are training runs of one
 method: its row is the mean ± CI over runs of their per-run episode means; a method with one run reports the
@@ -151,12 +151,15 @@ def run_eval(request: EvalRequest) -> dict[str, Any]:
     (out / "metrics.json").write_text(json.dumps(_finite(result), indent=1, default=_json_default, allow_nan=False))
 
     from ilkit.eval.report import plot_metric_bars, plot_trajectories, results_markdown
+    from ilkit.collectors.highway.scenarios import FPS
+    from ilkit.eval.rollout_mcap import save_rollouts_mcap
     from ilkit.eval.rollout_viz import save_rollouts
 
     (out / "results.md").write_text(results_markdown(methods, header))
     plot_trajectories(out / "trajectories.png", rollouts, refs, request.plot_scenes)
     plot_metric_bars(out / "metrics.png", methods)
     save_rollouts(out / "rollouts.rrd", rollouts, refs)
+    save_rollouts_mcap(out / "rollouts.mcap", rollouts, refs, FPS)
     return result
 
 

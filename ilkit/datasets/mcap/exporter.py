@@ -36,8 +36,10 @@ def _agents_by_frame(agents: np.ndarray, mask: np.ndarray, ids: np.ndarray) -> l
     return out
 
 
-def _scene(t_ns: int, state: np.ndarray, agents: dict[int, np.ndarray], lanes: np.ndarray | None,
-           lanes_mask: np.ndarray | None):
+def scene_message(t_ns: int, state: np.ndarray, agents: dict[int, np.ndarray], lanes: np.ndarray | None,
+                  lanes_mask: np.ndarray | None):
+    """foxglove.SceneUpdate: the ego cube (state x, y, heading, length, width at 0, 1, 2, 9, 10), one cube per agent
+    ([x, y, yaw, vx, vy, length, width]; metadata vx, vy when finite) and one line strip per masked lane."""
     from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
     scene = SceneUpdate()
@@ -58,8 +60,8 @@ def _scene(t_ns: int, state: np.ndarray, agents: dict[int, np.ndarray], lanes: n
 
     cube(entity("ego", {"role": "ego"}), state[0], state[1], state[2], state[9], state[10], (0.1, 0.6, 1.0))
     for aid, a in sorted(agents.items()):
-        cube(entity(f"agent{aid}", {"vx": repr(float(a[3])), "vy": repr(float(a[4]))}),
-             a[0], a[1], a[2], a[5], a[6], (1.0, 0.4, 0.1))
+        meta = {"vx": repr(float(a[3])), "vy": repr(float(a[4]))} if np.isfinite(a[3:5]).all() else {}
+        cube(entity(f"agent{aid}", meta), a[0], a[1], a[2], a[5], a[6], (1.0, 0.4, 0.1))
     if lanes is not None:
         for i in np.nonzero(lanes_mask.any(-1))[0]:
             line = entity(f"lane{i}", {"role": "lane"}).lines.add(type=0, thickness=0.2)  # LINE_STRIP
@@ -160,7 +162,7 @@ def export_mcap(root: Path, repo_id: str, episode: int, output: Path) -> list[Pa
                 odo.linear_velocity.x, odo.linear_velocity.y = c * s[3] + sn * s[4], -sn * s[3] + c * s[4]
                 odo.angular_velocity.z = s[8]
                 put("/ego/odometry", odo.SerializeToString(), t_ns, pb[Odometry], "protobuf")
-                scene = _scene(t_ns, s, by_frame[t], cols["observation.lanes"][t], cols["observation.lanes_mask"][t])
+                scene = scene_message(t_ns, s, by_frame[t], cols["observation.lanes"][t], cols["observation.lanes_mask"][t])
                 put("/scene", scene.SerializeToString(), t_ns, pb[SceneUpdate], "protobuf")
                 put_json("/ego/state", "ilkit.EgoState", dict(zip(state_names, map(float, s))), t_ns)
                 put_json("/action", "ilkit.Action", dict(zip(action_names, map(float, cols["action"][t]))), t_ns)
