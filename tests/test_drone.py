@@ -99,6 +99,18 @@ def test_viz_drone_episode_out_of_range(drone_dataset, capsys):
     assert e.value.code == 2 and "out of range" in capsys.readouterr().err
 
 
+def test_info_and_dataset_card_of_a_drone_dataset(drone_dataset, capsys):
+    from ilkit.datasets.hub import dataset_card
+
+    root, repo_id = drone_dataset
+    assert main(["info", str(root)]) == 0
+    out = capsys.readouterr().out
+    assert "observation.lidar" in out and "(360,)" in out and "drone-construction: 2 episodes" in out
+    card = str(dataset_card(root, "someone/drone"))
+    assert "PyBullet construction site" in card and "- drone" in card and "highway-env" not in card
+    assert "| `observation.patch` | float32 | (49,) |" in card and "| drone-construction | 2 |" in card
+
+
 # ---- stock LeRobot env (lerobot-eval --env.type=ilkit_drone) ---------------------------------------------
 def _dataset_observation_shapes(images: bool = False) -> dict[str, tuple[int, ...]]:
     from ilkit.collectors.pybullet.collector import features

@@ -135,6 +135,7 @@ def test_dataset_card_describes_schema_and_outcomes(merge_dataset):
     text = str(dataset_card(merge_dataset[0], "someone/ilkit-merge"))
     assert "| `observation.agents` | float32 | (1120,) | layout agent=32 x history=5 x feature=7 |" in text
     assert "| merge | 2 |" in text and "ilkit" in text and "LeRobot" in text
+    assert "in highway-env" in text and "- highway-env" in text and "- drone" not in text
 
 
 @pytest.mark.parametrize("env", [{"HF_HUB_OFFLINE": "1"},

@@ -12,7 +12,30 @@ from typing import Any
 
 from ilkit.datasets.info import feature_detail, load_metadata, outcome_table
 
-TAGS = ["ilkit", "autonomous-driving", "imitation-learning", "highway-env"]
+TAGS = ["ilkit", "imitation-learning"]
+_KIND_TAGS = {"highway-env": ["autonomous-driving", "highway-env"], "pybullet": ["drone", "pybullet"],
+              "mcap": ["mcap"]}
+
+
+def _source(collection: dict[str, Any]) -> str:
+    """highway-env, pybullet (the drone collector) or mcap (an import), from meta/ilkit_collection.json."""
+    if collection.get("source") == "mcap":
+        return "mcap"
+    return "pybullet" if collection.get("simulator") == "pybullet" else "highway-env"
+
+
+def _intro(source: str, collection: dict[str, Any]) -> list[str]:
+    expert = collection.get("expert", {})
+    by = f"`{expert.get('name', '?')}` v{expert.get('version', '?')}"
+    if source == "mcap":
+        return [f"Robot logs imported from MCAP with **ilkit** (`ilkit import mcap`, config `{collection.get('config', '?')}`)",
+                "World frame: the logs' pose frame, metres, radians (docs/MCAP.md)."]
+    if source == "pybullet":
+        return [f"Drone flights collected with **ilkit** by a CHOMP-style privileged teacher ({by}) in a procedural "
+                "PyBullet construction site",
+                "World frame: the site's (x east, y north, z up), metres, m/s (docs/DRONE.md)."]
+    return [f"Driving demonstrations collected with **ilkit** by a privileged rule-based expert ({by}) in highway-env",
+            "World frame: highway-env's (x right, y down on screen), metres, radians."]
 
 
 class PushError(Exception):
@@ -25,13 +48,12 @@ def card_description(root: Path, repo_id: str) -> str:
 
     meta = load_metadata(root, repo_id)
     collection = read_collection_meta(root)
-    expert = collection.get("expert", {})
-    lines = [f"Driving demonstrations collected with **ilkit** by a privileged rule-based expert "
-             f"(`{expert.get('name', '?')}` v{expert.get('version', '?')}) in highway-env, stored as a LeRobot "
-             f"v3 dataset: {meta.total_episodes} episodes, {meta.total_frames} frames at {meta.fps} fps, robot "
-             f"type `{meta.robot_type}`, ilkit schema version {collection.get('schema_version', '?')}.",
-             "", "World frame: highway-env's (x right, y down on screen), metres, radians. Flat features "
-             "keep a logical layout, restored with `ilkit.datasets.schema.unflatten(key, array)`.",
+    what, frame = _intro(_source(collection), collection)
+    lines = [f"{what}, stored as a LeRobot v3 dataset: {meta.total_episodes} episodes, {meta.total_frames} frames "
+             f"at {meta.fps} fps, robot type `{meta.robot_type}`, ilkit schema version "
+             f"{collection.get('schema_version', '?')}.",
+             "", f"{frame} Flat features keep a logical layout, restored with "
+             "`ilkit.datasets.schema.unflatten(key, array)`.",
              "", "### Features", "", "| key | dtype | stored shape | layout / names |", "|---|---|---|---|"]
     for key, ft in meta.features.items():
         lines.append(f"| `{key}` | {ft['dtype']} | {tuple(ft['shape'])} | {feature_detail(key, ft)} |")
@@ -53,7 +75,10 @@ def card_description(root: Path, repo_id: str) -> str:
 
 def card_kwargs(root: Path, repo_id: str) -> dict[str, Any]:
     """Keyword arguments of `push_to_hub` / `create_lerobot_dataset_card` for the ilkit card."""
-    return {"tags": TAGS, "license": "apache-2.0", "dataset_description": card_description(root, repo_id)}
+    from ilkit.datasets.writer import read_collection_meta
+
+    tags = TAGS + _KIND_TAGS[_source(read_collection_meta(root))]
+    return {"tags": tags, "license": "apache-2.0", "dataset_description": card_description(root, repo_id)}
 
 
 def dataset_card(root: Path, repo_id: str):
