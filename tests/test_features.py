@@ -84,7 +84,10 @@ def test_intersection_command_matches_the_route_turn(seed):
 
 
 def test_cli_scenario_list_matches_the_registry():
+    """The cheap name table the CLI lists equals what each simulator's collector declares."""
     from ilkit.cli import SCENARIO_NAMES
-    from ilkit.collectors.highway.scenarios import SCENARIOS
+    from ilkit.collectors.simulators import SCENARIO_SIMULATORS, simulator
 
-    assert tuple(SCENARIOS) == SCENARIO_NAMES
+    declared = {name: simulator(name).SCENARIOS for name in SCENARIO_NAMES}
+    assert all(name in scenarios for name, scenarios in declared.items())
+    assert sorted({s for scenarios in declared.values() for s in scenarios}) == sorted(SCENARIO_SIMULATORS)
