@@ -259,17 +259,11 @@ def test_site_and_spawns_are_deterministic_by_seed():
         env2.close()
 
 
-def _layout(parts) -> "SiteLayout":  # noqa: F821
+def _layout(parts):
     """A hand-made site: `parts` merged into one mesh as `generate_site` does."""
-    from ilkit.collectors.pybullet.site import SiteLayout, part_mesh
+    from ilkit.collectors.pybullet.site import merge_parts
 
-    verts, tris, offset = [], [], 0
-    for part in parts:
-        v, f = part_mesh(part)
-        verts.append(v)
-        tris.append(f + offset)
-        offset += len(v)
-    return SiteLayout(-1, list(parts), np.concatenate(verts), np.concatenate(tris).astype(np.int32).reshape(-1))
+    return merge_parts(-1, parts)
 
 
 @pytest.fixture(scope="module")

@@ -156,13 +156,18 @@ def generate_site(seed: int) -> SiteLayout:
     _scaffold(parts)
     _pallets(rng, parts)
     _debris(rng, parts)
+    return merge_parts(seed, parts)
+
+
+def merge_parts(seed: int, parts: list[Part]) -> SiteLayout:
+    """`parts` merged into one triangle mesh (the layout PyBullet loads as a single concave body)."""
     verts, tris, offset = [], [], 0
     for part in parts:
         v, f = part_mesh(part)
         verts.append(v)
         tris.append(f + offset)
         offset += len(v)
-    return SiteLayout(seed, parts, np.concatenate(verts), np.concatenate(tris).astype(np.int32).reshape(-1))
+    return SiteLayout(seed, list(parts), np.concatenate(verts), np.concatenate(tris).astype(np.int32).reshape(-1))
 
 
 def load_site(client: int, layout: SiteLayout, visual: bool = False) -> list[int]:

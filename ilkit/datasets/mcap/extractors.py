@@ -143,6 +143,22 @@ def imu(msg: Any) -> np.ndarray:
                     + [yaw_of(get_field(msg, "orientation"))])
 
 
+def _scan_beams(msg: Any, beams: int) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """A LaserScan's raw ranges at `beams` angles over [-pi, pi) by nearest beam (NaN where the scan has no beam
+    there), the angles, range_min and range_max."""
+    ranges = np.asarray(get_field(msg, "ranges"), dtype=np.float64)
+    if ranges.size == 0:
+        raise ExtractError("LaserScan has no ranges")
+    rmin, rmax = float(get_field(msg, "range_min")), float(get_field(msg, "range_max"))
+    a0, da = float(get_field(msg, "angle_min")), float(get_field(msg, "angle_increment"))
+    want = -math.pi + 2 * math.pi * np.arange(beams) / beams
+    idx = np.round(((want - a0) % (2 * math.pi)) / (da or 1.0)).astype(int)
+    r = np.full(beams, np.nan)
+    ok = (idx >= 0) & (idx < ranges.size)
+    r[ok] = ranges[idx[ok]]
+    return r, want, rmin, rmax
+
+
 @dataclass(frozen=True)
 class LaserScanExtractor:
     """sensor_msgs/LaserScan: `beams` ranges (m) resampled over [-pi, pi) by nearest beam; no return -> range_max."""
@@ -150,18 +166,8 @@ class LaserScanExtractor:
     beams: int
 
     def __call__(self, msg: Any) -> np.ndarray:
-        ranges = np.asarray(get_field(msg, "ranges"), dtype=np.float64)
-        if ranges.size == 0:
-            raise ExtractError("LaserScan has no ranges")
-        rmin, rmax = float(get_field(msg, "range_min")), float(get_field(msg, "range_max"))
-        ranges = np.where(np.isfinite(ranges) & (ranges >= rmin) & (ranges <= rmax), ranges, rmax)
-        a0, da = float(get_field(msg, "angle_min")), float(get_field(msg, "angle_increment"))
-        want = -math.pi + 2 * math.pi * np.arange(self.beams) / self.beams
-        idx = np.round(((want - a0) % (2 * math.pi)) / (da or 1.0)).astype(int)
-        out = np.full(self.beams, rmax)
-        ok = (idx >= 0) & (idx < ranges.size)
-        out[ok] = ranges[idx[ok]]
-        return out
+        r, _, rmin, rmax = _scan_beams(msg, self.beams)
+        return np.where(np.isfinite(r) & (r >= rmin) & (r <= rmax), r, rmax)
 
 
 @dataclass(frozen=True)
@@ -172,17 +178,8 @@ class LaserPointsExtractor:
     beams: int
 
     def __call__(self, msg: Any) -> np.ndarray:
-        ranges = np.asarray(get_field(msg, "ranges"), dtype=np.float64)
-        if ranges.size == 0:
-            raise ExtractError("LaserScan has no ranges")
-        rmin, rmax = float(get_field(msg, "range_min")), float(get_field(msg, "range_max"))
-        a0, da = float(get_field(msg, "angle_min")), float(get_field(msg, "angle_increment"))
-        want = -math.pi + 2 * math.pi * np.arange(self.beams) / self.beams
-        idx = np.round(((want - a0) % (2 * math.pi)) / (da or 1.0)).astype(int)
-        r = np.zeros(self.beams)
-        ok = (idx >= 0) & (idx < ranges.size)
-        r[ok] = ranges[idx[ok]]
-        hit = ok & np.isfinite(r) & (r >= rmin) & (r < rmax)
+        r, want, rmin, rmax = _scan_beams(msg, self.beams)
+        hit = np.isfinite(r) & (r >= rmin) & (r < rmax)
         out = np.zeros((self.beams, 3))
         out[hit, 0], out[hit, 1] = r[hit] * np.cos(want[hit]), r[hit] * np.sin(want[hit])
         return out.reshape(-1)
