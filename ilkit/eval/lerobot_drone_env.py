@@ -24,33 +24,21 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import gymnasium as gym
-import numpy as np
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
-from lerobot.utils.constants import ACTION, OBS_STATE
 
 from ilkit.collectors.pybullet.collector import DESCRIPTION, IMAGE_KEY, features, observation_frame
 from ilkit.collectors.pybullet.env import CAMERA_SIZE, FPS, SCENARIO, TIME_LIMIT_S, DroneConstructionEnv
+from ilkit.eval.lerobot_common import (GYM_NAMESPACE, DictObservationEnv, default_features, default_features_map,
+                                       register_gym_envs, vector_sizes)
 
 ENV_TYPE = "ilkit_drone"
-GYM_NAMESPACE = "ilkit"
 SCENARIOS = (SCENARIO,)
 CAMERA_NAME = IMAGE_KEY.removeprefix("observation.images.")
-_STATE_KEY = "observation.state"
+VECTORS = vector_sizes(features(images=False))
 
 
-def _vector_keys() -> dict[str, int]:
-    """Dataset observation key -> flat size, for every vector observation of a drone dataset."""
-    return {k: int(np.prod(ft["shape"])) for k, ft in features(images=False).items() if k.startswith("observation.")}
-
-
-def env_key(dataset_key: str) -> str:
-    """The LeRobot env observation key of a dataset feature (inverse of `preprocess_observation`)."""
-    return "agent_pos" if dataset_key == _STATE_KEY else dataset_key.removeprefix("observation.")
-
-
-class LeRobotDroneEnv(gym.Env):
+class LeRobotDroneEnv(DictObservationEnv):
     """`DroneConstructionEnv` with a LeRobot-style dict observation (see the module docstring)."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": FPS}
@@ -58,15 +46,8 @@ class LeRobotDroneEnv(gym.Env):
     def __init__(self, scenario: str = SCENARIO, images: bool = False, config: dict | None = None) -> None:
         if scenario not in SCENARIOS:
             raise ValueError(f"unknown ilkit drone scenario {scenario!r}; choose one of: {', '.join(SCENARIOS)}")
-        self.env = DroneConstructionEnv(images=images, config=config)
-        self.images = images
-        self.render_mode = "rgb_array"
-        self.action_space = self.env.action_space
-        spaces = {env_key(k): gym.spaces.Box(-np.inf, np.inf, (n,), np.float32) for k, n in _vector_keys().items()}
-        if images:
-            spaces["pixels"] = gym.spaces.Dict(
-                {CAMERA_NAME: gym.spaces.Box(0, 255, (CAMERA_SIZE, CAMERA_SIZE, 3), np.uint8)})
-        self.observation_space = gym.spaces.Dict(spaces)
+        env = DroneConstructionEnv(images=images, config=config)
+        super().__init__(env, VECTORS, CAMERA_NAME, CAMERA_SIZE, images, action_dim=3)
 
     @property
     def task_description(self) -> str:
@@ -76,45 +57,9 @@ class LeRobotDroneEnv(gym.Env):
     def task(self) -> str:
         return SCENARIO
 
-    def _convert(self, obs: dict[str, np.ndarray]) -> dict:
+    def _frame(self, obs: dict):
         frame = observation_frame(obs)
-        out = {env_key(k): np.asarray(frame[k], np.float32).reshape(-1) for k in _vector_keys()}
-        if self.images:
-            out["pixels"] = {CAMERA_NAME: frame[IMAGE_KEY]}
-        return out
-
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
-        obs, info = self.env.reset(seed=seed, options=options)
-        return self._convert(obs), info
-
-    def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(np.asarray(action, np.float32).reshape(3))
-        return self._convert(obs), reward, terminated, truncated, info
-
-    def render(self) -> np.ndarray:
-        return self.env.render()
-
-    def close(self) -> None:
-        self.env.close()
-
-
-def register_gym_envs() -> None:
-    for name in SCENARIOS:
-        gym_id = f"{GYM_NAMESPACE}/{name}"
-        if gym_id not in gym.registry:
-            gym.register(gym_id, entry_point=f"{__name__}:LeRobotDroneEnv", kwargs={"scenario": name})
-
-
-def _default_features() -> dict[str, PolicyFeature]:
-    feats = {ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(3,))}
-    feats.update({env_key(k): PolicyFeature(type=FeatureType.STATE, shape=(n,)) for k, n in _vector_keys().items()})
-    return feats
-
-
-def _default_features_map() -> dict[str, str]:
-    return {ACTION: ACTION, f"pixels/{CAMERA_NAME}": IMAGE_KEY, **{env_key(k): k for k in _vector_keys()},
-            "agent_pos": OBS_STATE}
+        return frame, frame.get(IMAGE_KEY)
 
 
 @EnvConfig.register_subclass(ENV_TYPE)
@@ -126,8 +71,8 @@ class IlkitDroneEnvConfig(EnvConfig):
     fps: int = FPS
     images: bool = False  # add the onboard camera (observation.images.onboard); render() works either way
     episode_length: int | None = None  # steps; default: the 30 s time limit at 60 Hz (sets the env's limit)
-    features: dict[str, PolicyFeature] = field(default_factory=_default_features)
-    features_map: dict[str, str] = field(default_factory=_default_features_map)
+    features: dict[str, PolicyFeature] = field(default_factory=default_features(VECTORS, 3))
+    features_map: dict[str, str] = field(default_factory=default_features_map(VECTORS, CAMERA_NAME, IMAGE_KEY))
 
     def __post_init__(self) -> None:
         if self.task not in SCENARIOS:
@@ -154,4 +99,4 @@ class IlkitDroneEnvConfig(EnvConfig):
         return {"images": self.images, "config": {"time_limit_s": steps / FPS}, "max_episode_steps": steps}
 
 
-register_gym_envs()
+register_gym_envs(SCENARIOS, f"{__name__}:LeRobotDroneEnv")

@@ -24,92 +24,36 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import gymnasium as gym
-import numpy as np
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
-from lerobot.utils.constants import ACTION, OBS_STATE
 
 from ilkit.collectors.highway.env import IMAGE_SIZE, DrivingEnv
 from ilkit.collectors.highway.scenarios import FPS, SCENARIOS
 from ilkit.datasets.schema import IMAGE_KEY, driving_features, flatten
+from ilkit.eval.lerobot_common import (GYM_NAMESPACE, DictObservationEnv, default_features, default_features_map,
+                                       register_gym_envs, vector_sizes)
 from ilkit.eval.policies import register_ilkit_policies
 
 ENV_TYPE = "ilkit_highway"
-GYM_NAMESPACE = "ilkit"
-_STATE_KEY = "observation.state"
+CAMERA = "topdown"
+VECTORS = vector_sizes(driving_features(images=False))
 
 
-def _vector_keys() -> dict[str, int]:
-    """Dataset observation key -> flat size, for every vector observation."""
-    return {k: int(np.prod(ft["shape"])) for k, ft in driving_features(images=False).items()
-            if k.startswith("observation.")}
-
-
-def env_key(dataset_key: str) -> str:
-    """The LeRobot env observation key of a dataset feature (inverse of `preprocess_observation`)."""
-    return "agent_pos" if dataset_key == _STATE_KEY else dataset_key.removeprefix("observation.")
-
-
-class LeRobotDrivingEnv(gym.Env):
+class LeRobotDrivingEnv(DictObservationEnv):
     """`DrivingEnv` with a LeRobot-style dict observation (see the module docstring)."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": FPS}
 
     def __init__(self, scenario: str, images: bool = True, config: dict | None = None) -> None:
-        self.env = DrivingEnv(scenario, images=True, config=config)  # rendering is needed for eval videos
-        self.images = images
-        self.render_mode = "rgb_array"
-        self.action_space = self.env.action_space
-        spaces = {env_key(k): gym.spaces.Box(-np.inf, np.inf, (n,), np.float32) for k, n in _vector_keys().items()}
-        if images:
-            spaces["pixels"] = gym.spaces.Dict(
-                {"topdown": gym.spaces.Box(0, 255, (IMAGE_SIZE, IMAGE_SIZE, 3), np.uint8)})
-        self.observation_space = gym.spaces.Dict(spaces)
+        env = DrivingEnv(scenario, images=True, config=config)  # rendering is needed for eval videos
+        super().__init__(env, VECTORS, CAMERA, IMAGE_SIZE, images, action_dim=2)
 
     @property
     def task_description(self) -> str:
         return self.env.spec_.description
 
-    def _convert(self, obs: dict[str, np.ndarray]) -> dict:
-        flat = flatten(obs)
-        out = {env_key(k): np.asarray(flat[k], np.float32) for k in _vector_keys()}
-        if self.images:
-            out["pixels"] = {"topdown": obs[IMAGE_KEY]}
-        return out
-
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
-        obs, info = self.env.reset(seed=seed, options=options)
-        return self._convert(obs), info
-
-    def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(np.asarray(action, np.float32).reshape(2))
-        return self._convert(obs), reward, terminated, truncated, info
-
-    def render(self) -> np.ndarray:
-        return self.env.render()
-
-    def close(self) -> None:
-        self.env.close()
-
-
-def register_gym_envs() -> None:
-    for name in SCENARIOS:
-        gym_id = f"{GYM_NAMESPACE}/{name}"
-        if gym_id not in gym.registry:
-            gym.register(gym_id, entry_point=f"{__name__}:LeRobotDrivingEnv", kwargs={"scenario": name})
-
-
-def _default_features() -> dict[str, PolicyFeature]:
-    feats = {ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(2,))}
-    feats.update({env_key(k): PolicyFeature(type=FeatureType.STATE, shape=(n,)) for k, n in _vector_keys().items()})
-    return feats
-
-
-def _default_features_map() -> dict[str, str]:
-    return {ACTION: ACTION, "pixels/topdown": IMAGE_KEY, **{env_key(k): k for k in _vector_keys()},
-            "agent_pos": OBS_STATE}
+    def _frame(self, obs: dict):
+        return flatten(obs), obs.get(IMAGE_KEY)
 
 
 @EnvConfig.register_subclass(ENV_TYPE)
@@ -121,14 +65,14 @@ class IlkitHighwayEnvConfig(EnvConfig):
     fps: int = FPS
     images: bool = True  # add the top-down camera to the observation (render() works either way)
     episode_length: int | None = None  # steps; default: the scenario's duration at 10 Hz, plus one
-    features: dict[str, PolicyFeature] = field(default_factory=_default_features)
-    features_map: dict[str, str] = field(default_factory=_default_features_map)
+    features: dict[str, PolicyFeature] = field(default_factory=default_features(VECTORS, 2))
+    features_map: dict[str, str] = field(default_factory=default_features_map(VECTORS, CAMERA, IMAGE_KEY))
 
     def __post_init__(self) -> None:
         if self.task not in SCENARIOS:
             raise ValueError(f"unknown ilkit scenario {self.task!r}; choose one of: {', '.join(SCENARIOS)}")
         if self.images:
-            self.features["pixels/topdown"] = PolicyFeature(type=FeatureType.VISUAL,
+            self.features[f"pixels/{CAMERA}"] = PolicyFeature(type=FeatureType.VISUAL,
                                                             shape=(IMAGE_SIZE, IMAGE_SIZE, 3))
 
     @property
@@ -145,5 +89,5 @@ class IlkitHighwayEnvConfig(EnvConfig):
         return {"images": self.images, "max_episode_steps": steps}
 
 
-register_gym_envs()
+register_gym_envs(SCENARIOS, f"{__name__}:LeRobotDrivingEnv")
 register_ilkit_policies()  # so `--policy.path=` of an ilkit checkpoint resolves its type (see the docstring)
