@@ -184,33 +184,15 @@ def log_episode(root: Path, repo_id: str, episode: int, save: Path | None = None
     """Log drone episode `episode` to Rerun: saved to `save` (.rrd, headless), else streamed to a spawned viewer.
 
     Raises DatasetError for a bad dataset or episode, ViewerError when no viewer can be spawned."""
-    import rerun as rr
-
-    from ilkit.eval.rerun_viz import APP_ID, FRAME_TIMELINE, TIME_TIMELINE, _require_display, _spawn_viewer
+    from ilkit.eval.rerun_viz import _require_display, record_episode
 
     if save is None:
         _require_display()
     data, images = load_episode(root, repo_id, episode)
     entry = episode_entry(root, episode)
-    rr.init(APP_ID, recording_id=f"{repo_id}/episode-{episode}")
-    blueprint = _blueprint(bool(images))
-    if save is not None:
-        rr.save(save, default_blueprint=blueprint)
-    else:
-        _spawn_viewer(blueprint)
-    _log_static(data, entry)
-    frames, seconds = data["frame_index"].ravel(), data["timestamp"].ravel().astype(np.float64)
-    for i in range(len(frames)):
-        rr.set_time(FRAME_TIMELINE, sequence=int(frames[i]))
-        rr.set_time(TIME_TIMELINE, duration=float(seconds[i]))
-        _log_frame(data, i)
-        if images:
-            rr.log("camera/onboard", rr.Image(images[i]))
-    indexes = [rr.TimeColumn(FRAME_TIMELINE, sequence=frames), rr.TimeColumn(TIME_TIMELINE, duration=seconds)]
     series = {"risk/score": data["risk.score"][:, 0], "risk/d_min": data["risk.d_min"][:, 0],
               "speed": np.linalg.norm(data["observation.state"][:, 3:6], axis=1),
               "goal_distance": np.linalg.norm(data["observation.goal_delta"], axis=1),
               **{f"command/{name}": data["action"][:, j] for j, name in enumerate(("vx", "vy", "vz"))}}
-    for path, values in series.items():
-        rr.send_columns(f"plots/{path}", indexes=indexes, columns=rr.Scalars.columns(scalars=values.astype(np.float64)))
-    rr.disconnect()
+    record_episode(f"{repo_id}/episode-{episode}", save, _blueprint(bool(images)), data, images, "onboard",
+                   _log_frame, series, log_static=lambda: _log_static(data, entry))

@@ -13,6 +13,7 @@ import os
 import shutil
 import sys
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -127,26 +128,38 @@ def log_episode(root: Path, repo_id: str, episode: int, save: Path | None = None
         from ilkit.eval.drone_viz import log_episode as log_drone_episode
 
         return log_drone_episode(root, repo_id, episode, save=save)
-    import rerun as rr
-
     if save is None:
         _require_display()
     data, images = load_episode(root, repo_id, episode)
-    rr.init(APP_ID, recording_id=f"{repo_id}/episode-{episode}")
-    blueprint = _blueprint(bool(images))
+    series = {path: data[key][:, col] for path, (key, col) in _SCALARS.items()}
+    record_episode(f"{repo_id}/episode-{episode}", save, _blueprint(bool(images)), data, images, "topdown",
+                   _log_scene, series)
+
+
+def record_episode(recording_id: str, save: Path | None, blueprint, data: dict[str, np.ndarray], images: list,
+                   camera: str, log_frame: Callable[[dict, int], None], series: dict[str, np.ndarray],
+                   log_static: Callable[[], None] | None = None) -> None:
+    """One episode's recording, saved to `save` or streamed to a spawned viewer: `log_static()` once, then per
+    frame (frame and time timelines) `log_frame(data, i)` and the camera image, then each plot path's per-frame
+    values as one scalar column."""
+    import rerun as rr
+
+    rr.init(APP_ID, recording_id=recording_id)
     if save is not None:
         rr.save(save, default_blueprint=blueprint)
     else:
         _spawn_viewer(blueprint)
+    if log_static is not None:
+        log_static()
     frames, seconds = data["frame_index"].ravel(), data["timestamp"].ravel().astype(np.float64)
     for i in range(len(frames)):
         rr.set_time(FRAME_TIMELINE, sequence=int(frames[i]))
         rr.set_time(TIME_TIMELINE, duration=float(seconds[i]))
-        _log_scene(data, i)
+        log_frame(data, i)
         if images:
-            rr.log("camera/topdown", rr.Image(images[i]))
+            rr.log(f"camera/{camera}", rr.Image(images[i]))
     indexes = [rr.TimeColumn(FRAME_TIMELINE, sequence=frames), rr.TimeColumn(TIME_TIMELINE, duration=seconds)]
-    for path, (key, col) in _SCALARS.items():
+    for path, values in series.items():
         rr.send_columns(f"plots/{path}", indexes=indexes,
-                        columns=rr.Scalars.columns(scalars=data[key][:, col].astype(np.float64)))
+                        columns=rr.Scalars.columns(scalars=np.asarray(values, np.float64)))
     rr.disconnect()
