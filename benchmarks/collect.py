@@ -7,7 +7,10 @@ Rows:
 - features: ilkit's `DrivingEnv` stepping the same actions (adds world-frame feature extraction);
 - expert: `DrivingEnv` driven by the expert, nothing written (adds the expert's planning);
 - collect: `ilkit collect` without images, with images, and without images on 2 workers (adds LeRobot
-  writing, atomic per-episode commits and the final compaction; wall clock, start-up included).
+  writing, atomic per-episode commits and the final compaction; wall clock, start-up included);
+- collect, steady state: the extra frames over the extra seconds of a collection of twice as many
+  episodes, so the fixed costs (writer start-up, the last commit, the final compaction) cancel.
+The in-process stages run twice, interleaved, and keep the faster run (this machine is shared and noisy).
 Prints a markdown table; ratios are relative to the raw row of the same run.
 """
 
@@ -56,9 +59,9 @@ def main() -> None:
     cfg = {"duration": args.duration}
     rows: list[tuple[str, float, int]] = []
 
-    def run_collect(name: str, **kw) -> Path:
-        root = tmp / name
-        t, _ = _timed(lambda: collect(CollectRequest([args.env], args.episodes, root, f"local/{name}",
+    def run_collect(name: str, episodes: int = args.episodes, **kw) -> Path:
+        root = tmp / name.replace(" ", "_").replace(",", "")
+        t, _ = _timed(lambda: collect(CollectRequest([args.env], episodes, root, f"local/{root.name}",
                                                      config=cfg, **kw)).frames)
         rows.append((name, t, sum(e["length"] for e in read_episode_log(root))))
         return root
@@ -94,9 +97,17 @@ def main() -> None:
         ex = Expert()
         return sum(len(run_episode(env, ex, e["seed"]).frames) for e in log)
 
-    for name, fn in (("raw highway-env", raw), ("+ features", features), ("+ expert", expert)):
-        t, n = _timed(fn)
-        rows.insert(len(rows) - 1, (name, t, n))
+    stages = (("raw highway-env", raw), ("+ features", features), ("+ expert", expert))
+    best: dict[str, tuple[float, int]] = {}
+    for _ in range(2):
+        for name, fn in stages:
+            t, n = _timed(fn)
+            best[name] = min(best.get(name, (t, n)), (t, n))
+    rows[:0] = [(name, *best[name]) for name, _ in stages]
+    t1, n1 = rows[-1][1], rows[-1][2]
+    run_collect("collect, no images, twice the episodes", images=False, episodes=2 * args.episodes)
+    t2, n2 = rows[-1][1], rows[-1][2]
+    rows.append(("collect, no images, steady state", t2 - t1, n2 - n1))
     run_collect("collect, images", images=True)
     run_collect("collect, no images, 2 workers", images=False, workers=2)
 
@@ -106,9 +117,10 @@ def main() -> None:
     print("|---|---|---|---|---|")
     for name, t, n in rows:
         print(f"| {name} | {n} | {t:.1f} | {n / t:.1f} | {n / t / raw_fps:.2f} |")
-    base = next(n / t for name, t, n in rows if name == "collect, no images")
-    two = next(n / t for name, t, n in rows if "2 workers" in name)
-    print(f"\n2-worker speed-up over 1 worker (no images): {two / base:.2f}×")
+    fps = {name: n / t for name, t, n in rows}
+    print(f"\ncollection over the expert driving the same env, nothing written (steady state): "
+          f"{fps['collect, no images, steady state'] / fps['+ expert']:.2f}×")
+    print(f"2-worker speed-up over 1 worker (no images): {fps['collect, no images, 2 workers'] / fps['collect, no images']:.2f}×")
     shutil.rmtree(tmp, ignore_errors=True)
 
 

@@ -12,6 +12,7 @@ Ctrl-C, or by the next `--resume` after a kill.
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import shutil
 import time
 import warnings
@@ -87,12 +88,20 @@ def _next_attempt(root: Path) -> int:
 
 def _run_worker(req: CollectRequest, root: Path, quota: int, first: int, stride: int, queue,
                 compact: bool = True) -> None:
-    """Collect `quota` more episodes into `root`, from attempt `first`, every `stride` attempts."""
+    """Collect `quota` more episodes into `root`, from attempt `first`, every `stride` attempts.
+
+    A single worker commits through a writer process on a spare core; parallel workers, which already
+    fill the cores, commit inline."""
     if quota <= 0:
         return
-    from ilkit.datasets.writer import BackgroundWriter
+    from functools import partial
 
-    writer = BackgroundWriter(_writer(root, req), on_commit=queue.put)
+    from ilkit.datasets.writer import InlineWriter, ProcessWriter
+
+    if req.workers == 1 and (os.cpu_count() or 1) > 1:
+        writer = ProcessWriter(partial(_writer, root, req), on_commit=queue.put)
+    else:
+        writer = InlineWriter(_writer(root, req), on_commit=queue.put)
     try:
         _drive(req, writer, quota, first, stride, queue)
     except BaseException:
@@ -207,13 +216,20 @@ def collect(req: CollectRequest) -> CollectReport:
     return report
 
 
+def _parallel_worker(req: CollectRequest, shard: Path, quota: int, first: int, stride: int, queue) -> None:
+    from ilkit.datasets.writer import die_with_parent
+
+    die_with_parent()
+    _run_worker(req, shard, quota, first, stride, queue, compact=False)
+
+
 def _collect_parallel(req: CollectRequest, root: Path, todo: int, first: int, report: CollectReport, bar) -> None:
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
     w = req.workers
     quotas = [todo // w + (1 if k < todo % w else 0) for k in range(w)]
-    procs = [ctx.Process(target=_run_worker, args=(req, shards_dir(root) / f"shard-{k}", quotas[k], first + k, w, queue, False),
-                         daemon=True) for k in range(w) if quotas[k] > 0]
+    procs = [ctx.Process(target=_parallel_worker, args=(req, shards_dir(root) / f"shard-{k}", quotas[k], first + k, w, queue))
+             for k in range(w) if quotas[k] > 0]
     for p in procs:
         p.start()
     received = 0

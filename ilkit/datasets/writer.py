@@ -23,6 +23,9 @@ import ctypes
 import json
 import os
 import shutil
+import signal
+import traceback
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -182,41 +185,119 @@ class EpisodeWriter:
         shutil.rmtree(self.work, ignore_errors=True)
 
 
-class BackgroundWriter:
-    """Commits episodes on a worker thread, so the next episode simulates while LeRobot writes this one.
+class InlineWriter:
+    """Commits each episode in the caller's process: for parallel workers, which already fill every core."""
 
-    At most one episode is in flight: `add_episode` first waits for the previous commit. `on_commit(msg)`
-    is called from the caller's thread once an episode is committed (so progress counts committed episodes).
+    def __init__(self, writer: EpisodeWriter, on_commit: Callable[[Any], None]) -> None:
+        self.writer, self.on_commit = writer, on_commit
+
+    def add_episode(self, frames: list[dict[str, Any]], task: str, episode_meta: dict[str, Any], msg: Any) -> None:
+        self.writer.add_episode(frames, task, episode_meta)
+        self.on_commit(msg)
+
+    def close(self, compact_files: bool = True) -> None:
+        self.writer.close(compact_files=compact_files)
+
+    def abort(self) -> None:
+        self.writer.abort()
+
+
+def die_with_parent() -> None:
+    """Have the kernel SIGKILL this process when its parent dies, so a killed collection leaves no writer behind."""
+    import multiprocessing as mp
+
+    pr_set_pdeathsig = 1
+    ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
+    parent = mp.parent_process()
+    if parent is not None and os.getppid() != parent.pid:  # it died before the request took effect
+        os._exit(1)
+
+
+def _serve(factory: Callable[[], EpisodeWriter], inbox, outbox) -> None:
+    """The writer process: builds the `EpisodeWriter` and runs the parent's commands in order, one reply each."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the parent, which says what to do
+    die_with_parent()
+    try:
+        writer = factory()
+    except BaseException:
+        outbox.put(("error", traceback.format_exc()))
+        return
+    outbox.put(("ready", None))
+    while True:
+        cmd, args = inbox.get()
+        try:
+            getattr(writer, cmd)(*args)
+        except BaseException:
+            outbox.put(("error", traceback.format_exc()))
+            writer.abort()
+            return
+        outbox.put((cmd, None))
+        if cmd in ("close", "abort"):
+            return
+
+
+class ProcessWriter:
+    """Commits episodes in a separate process, so LeRobot's writing runs on another core while the next
+    episode simulates (LeRobot's per-episode work holds the GIL, so a thread would barely overlap).
+
+    `factory` (picklable, called in the writer process) builds the `EpisodeWriter`. At most one episode is
+    in flight: `add_episode` first waits for the previous commit. `on_commit(msg)` is called in the caller's
+    process once an episode is committed, so progress counts committed episodes.
     """
 
-    def __init__(self, writer: EpisodeWriter, on_commit) -> None:
-        from concurrent.futures import ThreadPoolExecutor
+    def __init__(self, factory: Callable[[], EpisodeWriter], on_commit: Callable[[Any], None]) -> None:
+        import multiprocessing as mp
 
-        self.writer = writer
+        ctx = mp.get_context("spawn")
+        self._inbox, self._outbox = ctx.Queue(), ctx.Queue()
+        self._proc = ctx.Process(target=_serve, args=(factory, self._inbox, self._outbox), name="ilkit-writer")
+        self._proc.start()
         self.on_commit = on_commit
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ilkit-writer")
-        self._pending = None
+        self._ready = False
+        self._pending: list[Any] = []
+
+    def _reply(self) -> None:
+        import queue
+
+        while True:
+            try:
+                kind, detail = self._outbox.get(timeout=1.0)
+            except queue.Empty:
+                if not self._proc.is_alive():
+                    raise RuntimeError(f"the dataset writer process died (exit code {self._proc.exitcode}); "
+                                       "completed episodes are kept") from None
+                continue
+            if kind == "error":
+                raise RuntimeError(f"the dataset writer failed; completed episodes are kept:\n{detail}")
+            return
+
+    def wait(self) -> None:
+        """Block until the writer is ready and the episode in flight, if any, is committed."""
+        if not self._ready:
+            self._reply()
+            self._ready = True
+        if self._pending:
+            self._reply()
+            self.on_commit(self._pending.pop())
 
     def add_episode(self, frames: list[dict[str, Any]], task: str, episode_meta: dict[str, Any], msg: Any) -> None:
         self.wait()
-        self._pending = (self._pool.submit(self.writer.add_episode, frames, task, episode_meta), msg)
-
-    def wait(self) -> None:
-        if self._pending is not None:
-            future, msg = self._pending
-            self._pending = None
-            future.result()
-            self.on_commit(msg)
+        self._inbox.put(("add_episode", (frames, task, episode_meta)))
+        self._pending.append(msg)
 
     def close(self, compact_files: bool = True) -> None:
         self.wait()
-        self._pool.shutdown()
-        self.writer.close(compact_files=compact_files)
+        self._inbox.put(("close", (compact_files,)))
+        self._reply()
+        self._proc.join()
 
     def abort(self) -> None:
         """Finish the commit in flight (a fully simulated episode is kept), then drop the work folder."""
         try:
             self.wait()
         finally:
-            self._pool.shutdown()
-            self.writer.abort()
+            if self._proc.is_alive():
+                self._inbox.put(("abort", ()))
+                self._proc.join(timeout=60)
+            if self._proc.is_alive():
+                self._proc.kill()
