@@ -17,19 +17,26 @@
 - Junctions: before the entry only profiles that stop before it, clear the junction or still move
   briskly are allowed, so the ego never creeps in and ends up slow inside the conflict zone; past the
   entry it no longer considers stopping at it.
+- Simulated go (intersection, since version 4): while the ego holds back before a junction, every
+  VERIFY_EVERY steps it steps an exact copy of the simulator (same random state, so the same spawns and NPC
+  reactions) with the ego going (free IDM behind leaders); if the copy takes the ego through the junction
+  with no collision and clearances kept, the ego executes that same go, which then reproduces the copy.
 """
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 from highway_env.road.lane import StraightLane
 from highway_env.road.regulation import RegulatedRoad
 from highway_env.vehicle.kinematics import Vehicle
 
-from ilkit.collectors.highway.ego import ACCELERATION_RANGE, STEERING_RANGE
+from ilkit.collectors.highway.ego import ACCELERATION_RANGE, STEERING_RANGE, to_normalized
 from ilkit.collectors.highway.env import DrivingEnv
+from ilkit.collectors.highway.risk import box_corners, box_distance
 
 LaneIndex = tuple[str, str, int]
 
@@ -60,6 +67,9 @@ STUCK_GAP = 15.0  # m, centre distance within which an NPC stopped behind a stuc
 WRECK_STILL = 0.3  # m; predicted positions of a passed static this close to where it is are left out
 WRECK_RANGE = 40.0  # m of path ahead checked for static NPCs
 WRECK_CLEARANCE = 0.5  # m, the least exact box clearance to a static NPC that a shifted path must keep
+VERIFY_EVERY = 5  # steps between simulated tries of going while the ego holds back before a junction
+GO_HORIZON = 8.0  # s within which a simulated go must take the ego's rear past the junction exit
+GO_CLEARANCE = 1.0  # m, the least box clearance to every moving vehicle throughout a simulated go
 
 
 @dataclass(frozen=True)
@@ -73,13 +83,15 @@ class _Params:
     lat_rate: float  # m/s², maximum rate of change of that command
     lane_changes: bool
     conflicts: bool
+    simulated_go: bool = False  # try held-back junction entries in a copy of the simulator (`_simulated_go`)
 
 
 _PARAMS = {
     "highway": _Params(1.5, 3.0, 1.5, 5.0, 2.5, 1.0, 1.5, lane_changes=True, conflicts=False),
     "merge": _Params(1.5, 3.0, 1.5, 5.0, 2.5, 1.0, 1.5, lane_changes=True, conflicts=True),
     "roundabout": _Params(3.0, 3.0, 1.2, 3.0, 4.0, 3.0, 10.0, lane_changes=False, conflicts=True),
-    "intersection": _Params(3.0, 3.0, 1.2, 3.0, 4.0, 3.0, 10.0, lane_changes=False, conflicts=True),
+    "intersection": _Params(3.0, 3.0, 1.2, 3.0, 4.0, 3.0, 10.0, lane_changes=False, conflicts=True,
+                            simulated_go=True),
 }
 
 
@@ -172,9 +184,21 @@ def _disc_radius(length: float, width: float) -> float:
     return float(np.hypot(length / (2 * len(DISC_OFFSETS)), width / 2.0))
 
 
+def _too_close(ego, vehicles) -> bool:
+    """Whether the ego's box is within GO_CLEARANCE of a moving vehicle's or WRECK_CLEARANCE of a stopped one's."""
+    near = [v for v in vehicles if v is not ego and np.linalg.norm(v.position - ego.position) < 15.0]
+    if not near:
+        return False
+    boxes = box_corners(np.array([v.position for v in near]), np.array([v.heading for v in near]),
+                        np.array([v.LENGTH for v in near]), np.array([v.WIDTH for v in near]))
+    ego_box = box_corners(ego.position[None], np.array([ego.heading]), np.array([ego.LENGTH]), np.array([ego.WIDTH]))[0]
+    need = np.array([WRECK_CLEARANCE if abs(v.speed) < STOPPED_SPEED else GO_CLEARANCE for v in near])
+    return bool((box_distance(ego_box, boxes) < need).any())
+
+
 class Expert:
     name: str = "ilkit-privileged-expert"
-    version: str = "3"
+    version: str = "4"
 
     def __init__(self) -> None:
         self.planned_lane_id: int | None = None
@@ -191,6 +215,9 @@ class Expert:
         self.dt = env.dt
         self.planned_lane_id = self.lane[2]
         self.offset = 0.0
+        self.steps = 0
+        self.go_steps = 0  # steps left of a simulated go being executed
+        self.simulate = True  # False in the expert's own simulated copies
 
     # ---- lanes and path -------------------------------------------------------------------------
     def _advance_lane(self, ego) -> None:
@@ -482,6 +509,30 @@ class Expert:
         score = np.where(valid, np.minimum(clearance + DISCOUNT * TIMES, 0.0).min(1), -np.inf)
         return int(np.argmax(score))
 
+    @staticmethod
+    def _simulated_go(snapshot: tuple, env: DrivingEnv, clear_at: float) -> int:
+        """Steps a go takes in an exact copy of the simulator (`snapshot`: the sim and this expert, copied
+        before this step) to take the ego's rear `clear_at` metres along its path, with free-road IDM behind
+        leaders and no conflict logic; 0 if it collides, leaves the road, comes too close to another vehicle
+        (`_too_close`) or does not get there within GO_HORIZON.
+
+        The privileged expert knows highway-env exactly: it steps a copy with the same random state, so the
+        copied NPCs react to the ego (IDM braking, regulated yielding) as the real ones will, and executing
+        the same go afterwards reproduces the simulated one."""
+        sim, me = snapshot
+        me.simulate, me.go_steps = False, 10 ** 9
+        probe = SimpleNamespace(sim=sim, scenario=env.scenario, dt=env.dt)
+        travelled = 0.0
+        for k in range(1, int(round(GO_HORIZON / env.dt)) + 1):
+            sim.step(to_normalized(me.act(probe)))
+            ego = sim.vehicle
+            if ego.crashed or sim.is_offroad() or _too_close(ego, sim.road.vehicles):
+                return 0
+            travelled += ego.speed * env.dt
+            if travelled >= clear_at:
+                return k
+        return 0
+
     # ---- lane changes ---------------------------------------------------------------------------
     def _lane_change(self, ego, others, v_des: float) -> None:
         net = self.lanes.network
@@ -536,6 +587,10 @@ class Expert:
     def act(self, env: DrivingEnv) -> np.ndarray:
         sim = env.sim
         ego = sim.vehicle
+        snapshot = None
+        if self.simulate and self.params.simulated_go and self.go_steps == 0 and self.steps % VERIFY_EVERY == 0:
+            snapshot = copy.deepcopy((sim, self))
+        self.steps += 1
         self._advance_lane(ego)
         self.lane_change_timer = max(self.lane_change_timer - self.dt, 0.0)
         length = max(50.0, ego.speed * HORIZON + 30.0)
@@ -562,14 +617,24 @@ class Expert:
             near = sorted(near + self._on_path(ego, others, xy2, psi2, s2), key=lambda g: g[0])
         leader = (near[0][0], max(near[0][1].speed, 0.0)) if near else None
         if self.params.conflicts:
-            on_path = {id(o) for _, o in near}
-            stopped = [o for o in others if o.speed < STOPPED_SPEED]
-            passed_ids = {id(o) for o in passed}
-            agents = [a if id(o) not in passed_ids else self._unpin(a, o)
-                      for o in others if isinstance(o, Vehicle) and id(o) not in on_path
-                      and not self._is_follower(ego, o) for a in self._predict(o, stopped, ego)]
-            prof, first, valid = self._rollouts(ego, v_des, leader, self._junction(segs))
-            acc = float(first[self._choose(ego, prof, valid, s, xy, psi, agents)])
+            junction = self._junction(segs)
+            prof, first, valid = self._rollouts(ego, v_des, leader, junction)
+            if self.go_steps > 0:
+                self.go_steps -= 1
+                choice = 0
+            else:
+                on_path = {id(o) for _, o in near}
+                stopped = [o for o in others if o.speed < STOPPED_SPEED]
+                passed_ids = {id(o) for o in passed}
+                agents = [a if id(o) not in passed_ids else self._unpin(a, o)
+                          for o in others if isinstance(o, Vehicle) and id(o) not in on_path
+                          and not self._is_follower(ego, o) for a in self._predict(o, stopped, ego)]
+                choice = self._choose(ego, prof, valid, s, xy, psi, agents)
+                if choice != 0 and snapshot is not None and junction is not None:
+                    steps = self._simulated_go(snapshot, env, junction[1] + ego.LENGTH)
+                    if steps:
+                        self.go_steps, choice = steps - 1, 0
+            acc = float(first[choice])
         else:
             acc = float(self._idm(ego.speed, v_des, *(leader if leader else (None, None))))
         self.planned_lane_id = self.lane[2]
