@@ -215,3 +215,18 @@ def test_repo_id_alone_writes_under_lerobot_home():
     assert r.returncode == 0, r.stderr[-2000:]
     assert "frames/s" in r.stdout and "expert success" in r.stdout
     assert _load(home / "local" / "at-home", "local/at-home").num_episodes == 1
+
+
+def _failing_writer():
+    raise OSError("no space left on device (simulated)")
+
+
+def test_a_failing_writer_process_is_a_clear_error():
+    from ilkit.datasets.writer import ProcessWriter
+
+    committed = []
+    writer = ProcessWriter(_failing_writer, on_commit=committed.append)
+    with pytest.raises(RuntimeError, match="no space left on device"):
+        writer.add_episode([], "task", {}, msg="episode")
+    writer.abort()  # after a failure it only reaps the process
+    assert committed == [] and not writer._proc.is_alive()

@@ -254,6 +254,7 @@ class ProcessWriter:
         self._proc.start()
         self.on_commit = on_commit
         self._ready = False
+        self._failed = False
         self._pending: list[Any] = []
 
     def _reply(self) -> None:
@@ -264,10 +265,12 @@ class ProcessWriter:
                 kind, detail = self._outbox.get(timeout=1.0)
             except queue.Empty:
                 if not self._proc.is_alive():
+                    self._failed = True
                     raise RuntimeError(f"the dataset writer process died (exit code {self._proc.exitcode}); "
                                        "completed episodes are kept") from None
                 continue
             if kind == "error":
+                self._failed = True
                 raise RuntimeError(f"the dataset writer failed; completed episodes are kept:\n{detail}")
             return
 
@@ -294,7 +297,8 @@ class ProcessWriter:
     def abort(self) -> None:
         """Finish the commit in flight (a fully simulated episode is kept), then drop the work folder."""
         try:
-            self.wait()
+            if not self._failed:
+                self.wait()
         finally:
             if self._proc.is_alive():
                 self._inbox.put(("abort", ()))
