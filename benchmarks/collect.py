@@ -104,9 +104,8 @@ def main() -> None:
             t, n = _timed(fn)
             best[name] = min(best.get(name, (t, n)), (t, n))
     rows[:0] = [(name, *best[name]) for name, _ in stages]
-    t1, n1 = rows[-1][1], rows[-1][2]
     run_collect("collect, no images, twice the episodes", images=False, episodes=2 * args.episodes)
-    t2, n2 = rows[-1][1], rows[-1][2]
+    (_, t1, n1), (_, t2, n2) = (r for r in rows if r[0].startswith("collect, no images") and "workers" not in r[0])
     rows.append(("collect, no images, steady state", t2 - t1, n2 - n1))
     run_collect("collect, images", images=True)
     run_collect("collect, no images, 2 workers", images=False, workers=2)
@@ -120,7 +119,8 @@ def main() -> None:
     fps = {name: n / t for name, t, n in rows}
     print(f"\ncollection over the expert driving the same env, nothing written (steady state): "
           f"{fps['collect, no images, steady state'] / fps['+ expert']:.2f}×")
-    print(f"2-worker speed-up over 1 worker (no images): {fps['collect, no images, 2 workers'] / fps['collect, no images']:.2f}×")
+    two = fps["collect, no images, 2 workers"] / fps["collect, no images"]
+    print(f"2-worker speed-up over 1 worker (no images): {two:.2f}×")
     shutil.rmtree(tmp, ignore_errors=True)
 
 

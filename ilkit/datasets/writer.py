@@ -21,7 +21,9 @@ from __future__ import annotations
 
 import ctypes
 import json
+import multiprocessing as mp
 import os
+import queue
 import shutil
 import signal
 import traceback
@@ -204,8 +206,6 @@ class InlineWriter:
 
 def die_with_parent() -> None:
     """Have the kernel SIGKILL this process when its parent dies, so a killed collection leaves no writer behind."""
-    import multiprocessing as mp
-
     pr_set_pdeathsig = 1
     ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
     parent = mp.parent_process()
@@ -246,8 +246,6 @@ class ProcessWriter:
     """
 
     def __init__(self, factory: Callable[[], EpisodeWriter], on_commit: Callable[[Any], None]) -> None:
-        import multiprocessing as mp
-
         ctx = mp.get_context("spawn")
         self._inbox, self._outbox = ctx.Queue(), ctx.Queue()
         self._proc = ctx.Process(target=_serve, args=(factory, self._inbox, self._outbox), name="ilkit-writer")
@@ -258,8 +256,6 @@ class ProcessWriter:
         self._pending: list[Any] = []
 
     def _reply(self) -> None:
-        import queue
-
         while True:
             try:
                 kind, detail = self._outbox.get(timeout=1.0)
