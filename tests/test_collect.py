@@ -35,23 +35,32 @@ def _columns(ds, keys: list[str]) -> dict[str, np.ndarray]:
 
 @pytest.mark.parametrize("scenario", ["highway", "intersection", "roundabout"])
 def test_replaying_recorded_actions_reproduces_the_episode(tmp_path, scenario):
+    """Replaying the stored actions from the seed in an eager `DrivingEnv` (features built in the loop, as in
+    evaluation) reproduces every stored observation feature and risk label, which collection built later
+    from scene records in its writer process."""
     from ilkit.collectors.highway.env import DrivingEnv
+    from ilkit.datasets.schema import flatten
 
     root = tmp_path / scenario
     collect(CollectRequest([scenario], 1, root, f"local/{scenario}", images=False, config={"duration": 6}))
     ds = _load(root, f"local/{scenario}")
-    cols = _columns(ds, ["action", "observation.state", "observation.agents", "next.done"])
+    keys = [k for k in ds.features if k.startswith("observation.")]
+    cols = _columns(ds, keys + ["action", "risk.min_dist", "risk.ttc", "next.done"])
     meta = read_episode_log(root)[0]
     env = DrivingEnv(meta["scenario"], images=False, config=meta["env_config"])
-    obs, _ = env.reset(seed=meta["seed"])
-    states, agents = [obs["observation.state"]], [obs["observation.agents"].reshape(-1)]
-    for action in cols["action"][:-1]:
-        obs, *_ = env.step(action)
-        states.append(obs["observation.state"])
-        agents.append(obs["observation.agents"].reshape(-1))
+    obs, info = env.reset(seed=meta["seed"])
+    replayed = {k: [] for k in keys + ["risk.min_dist", "risk.ttc"]}
+    for t, action in enumerate(cols["action"]):
+        obs = flatten(obs)
+        for k in keys:
+            replayed[k].append(cols[k][t] if k == "observation.command" else obs[k])
+        replayed["risk.min_dist"].append([info["risk"]["min_dist"]])
+        replayed["risk.ttc"].append([info["risk"]["ttc"]])
+        if t < len(cols["action"]) - 1:
+            obs, _, _, _, info = env.step(action)
     assert len(cols["action"]) == meta["length"] > 10
-    np.testing.assert_array_equal(np.stack(states), cols["observation.state"])
-    np.testing.assert_array_equal(np.stack(agents), cols["observation.agents"])
+    for k, values in replayed.items():
+        np.testing.assert_array_equal(np.asarray(values, cols[k].dtype).reshape(cols[k].shape), cols[k], err_msg=k)
     *_, terminated, truncated, info = env.step(cols["action"][-1])
     assert terminated or truncated
     assert cols["next.done"][-1] and not cols["next.done"][:-1].any()

@@ -144,7 +144,7 @@ def _drive(req: CollectRequest, writer, quota: int, first: int, stride: int, que
             warnings.warn(f"dropped episode (attempt {attempt}, {scenario}, seed {seed}): non-finite values")
             queue.put(("dropped", scenario, 0, ""))
         else:
-            writer.add_episode([sim.storage(f) for f in ep.frames], task=sim.description(scenario), episode_meta={
+            writer.add_episode(sim.storage(ep), task=sim.description(scenario), episode_meta={
                 "attempt": attempt, "scenario": scenario, "seed": seed, "env_config": env.config,
                 "expert": expert.name, "expert_version": expert.version, "outcome": ep.outcome,
                 "length": len(ep.frames), "return": ep.ret, "images": req.images,

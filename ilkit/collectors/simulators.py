@@ -2,7 +2,8 @@
 
 A simulator package `ilkit.collectors.<name>` exposes a `collector` module with: NAME, SCENARIOS, FPS,
 ROBOT_TYPE, SCHEMA_VERSION, IMAGE_KEY, `features(images)`, `scenario_config(scenario, overrides)`,
-`description(scenario)`, `make_env(scenario, images, config)`, `make_expert()`, `storage(frame)` and
+`description(scenario)`, `make_env(scenario, images, config)`, `make_expert()`, `storage(episode)` (the
+episode's frames as stored: a picklable iterable, iterated where the episode is written) and
 `run_episode(env, expert, seed, student=None)`. `ilkit collect`, `ilkit dagger` and the benches use only these.
 """
 

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from typing import Any, Callable
 
 import numpy as np
 
 from ilkit.collectors.episode import Episode
+from ilkit.collectors.highway.context import MapCache
 from ilkit.collectors.highway.env import DrivingEnv
 from ilkit.collectors.highway.expert import Expert
+from ilkit.collectors.highway.features import SCENE_KEYS, SceneFeatures
 from ilkit.collectors.highway.risk import risk_score
 from ilkit.collectors.highway.scenarios import FPS, SCENARIOS as _SPECS, get_scenario
 from ilkit.datasets.schema import IMAGE_KEY, SCHEMA_VERSION, driving_features, flatten
@@ -32,15 +35,46 @@ def description(scenario: str) -> str:
 
 
 def make_env(scenario: str, images: bool, config: dict[str, Any] | None = None) -> DrivingEnv:
-    return DrivingEnv(scenario, images, config)
+    """The collection env: it records scenes, and `storage` builds their context features later."""
+    return DrivingEnv(scenario, images, config, deferred=True)
 
 
 def make_expert() -> Expert:
     return Expert()
 
 
-def storage(frame: dict[str, Any]) -> dict[str, Any]:
-    return flatten(frame)
+class StoredFrames:
+    """An episode's frames as LeRobot stores them. Iterating completes the deferred frames (context
+    features and risk labels from their scene records), so it runs wherever the episode is written."""
+
+    def __init__(self, frames: list[dict[str, Any]], map_cache: MapCache) -> None:
+        self.frames, self.map = frames, map_cache
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __iter__(self) -> Iterator[dict[str, Any]]:
+        features = SceneFeatures(self.map)
+        for t, frame in enumerate(self.frames):
+            if SCENE_KEYS[0] in frame:
+                frame, risk = features.complete(frame)
+                frame.update(risk_fields(risk, frame["next.collision"][0], frame["next.offroad"][0]))
+                bad = [k for k, v in frame.items() if v.dtype.kind == "f" and not np.all(np.isfinite(v))]
+                if bad:
+                    raise ValueError(f"non-finite context features at frame {t}: {', '.join(bad)}")
+            yield flatten(frame)
+
+
+def storage(ep: Episode) -> StoredFrames:
+    return StoredFrames(ep.frames, ep.context)
+
+
+def risk_fields(risk: dict[str, float], next_collision: bool, next_offroad: bool) -> dict[str, np.ndarray]:
+    return {
+        "risk.min_dist": np.array([risk["min_dist"]], dtype=np.float32),
+        "risk.ttc": np.array([risk["ttc"]], dtype=np.float32),
+        "risk.score": np.array([risk_score(risk["proximity"], next_collision, next_offroad)], np.float32),
+    }
 
 
 def outcome_of(info: dict[str, Any]) -> str:
@@ -54,26 +88,28 @@ def outcome_of(info: dict[str, Any]) -> str:
 def run_episode(env: DrivingEnv, expert: Expert, seed: int,
                 student: Callable[[dict[str, np.ndarray]], np.ndarray] | None = None) -> Episode:
     """Drive one episode with `expert`; frame t holds the observation at t, the action executed at t, the
-    risk labels at t and the `next.*` results of that action.
+    risk labels at t and the `next.*` results of that action. On a deferred env the frames hold scene
+    records, which `storage` completes.
 
     With a `student` (frame -> action), the student's action is executed and `action` holds the expert's
-    label at the student's state (DAgger)."""
+    label at the student's state (DAgger); the student sees complete frames."""
     obs, info = env.reset(seed=seed)
     expert.reset(env)
-    ep = Episode(env.scenario, seed)
+    ep = Episode(env.scenario, seed, context=env.map)
     while True:
         action = np.asarray(expert.act(env), dtype=np.float32)
         obs["observation.command"] = np.array([env.command(expert.planned_lane_id)], dtype=np.int64)
-        risk = info["risk"]
+        if student is not None and env.deferred:
+            obs = env.complete(obs)
+        risk = env.risk
         frame = {**obs, "action": action}
         executed = action if student is None else np.asarray(student(frame), np.float32).reshape(2)
         obs, reward, terminated, truncated, info = env.step(executed)
         done = terminated or truncated
         offroad_now = bool(env.sim.is_offroad())
+        if risk is not None:
+            frame.update(risk_fields(risk, info["crashed"], offroad_now))
         frame.update({
-            "risk.min_dist": np.array([risk["min_dist"]], dtype=np.float32),
-            "risk.ttc": np.array([risk["ttc"]], dtype=np.float32),
-            "risk.score": np.array([risk_score(risk["proximity"], info["crashed"], offroad_now)], np.float32),
             "next.reward": np.array([reward], dtype=np.float32),
             "next.done": np.array([done], dtype=bool),
             "next.success": np.array([info["is_success"]], dtype=bool),

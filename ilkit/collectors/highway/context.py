@@ -157,6 +157,20 @@ class MapCache:
         return out, mask
 
 
+VEHICLE_COLUMNS = ("x", "y", "heading", "vx", "vy", "length", "width")  # rows of `scene_vehicles`
+
+
+def scene_vehicles(vehicles, ego) -> tuple[np.ndarray, np.ndarray]:
+    """Identity keys (n,) and VEHICLE_COLUMNS rows (n, 7, float64) of every vehicle but the ego."""
+    others = [v for v in vehicles if v is not ego]
+    keys = np.array([id(v) for v in others], dtype=np.int64)
+    rows = np.empty((len(others), len(VEHICLE_COLUMNS)))
+    for i, v in enumerate(others):
+        vel = v.velocity
+        rows[i] = (v.position[0], v.position[1], v.heading, vel[0], vel[1], v.LENGTH, v.WIDTH)
+    return keys, rows
+
+
 class AgentTracker:
     """Keeps each NPC's last AGENT_HISTORY states, keyed by identity (intersection adds and removes cars)."""
 
@@ -165,34 +179,31 @@ class AgentTracker:
         self.history: dict[int, deque] = {}
         self.next_id = 0
 
-    def update(self, vehicles, ego) -> None:
-        seen = set()
-        for v in vehicles:
-            if v is ego:
-                continue
-            key = id(v)
-            seen.add(key)
+    def update(self, keys: np.ndarray, rows: np.ndarray) -> None:
+        """One frame of `scene_vehicles`."""
+        for key, row in zip(keys.tolist(), rows):
             if key not in self.ids:
                 self.ids[key] = self.next_id
                 self.next_id += 1
                 self.history[key] = deque(maxlen=AGENT_HISTORY)
-            vel = v.velocity
-            self.history[key].appendleft(
-                (v.position[0], v.position[1], v.heading, vel[0], vel[1], v.LENGTH, v.WIDTH))
+            self.history[key].appendleft(row)
+        seen = set(keys.tolist())
         for key in list(self.history):
             if key not in seen:  # removed from the road; CPython may reuse its id() for a new car
                 del self.history[key]
                 del self.ids[key]
 
     def nearest(self, center: np.ndarray) -> dict[str, np.ndarray]:
-        keys = sorted(self.history, key=lambda k: np.hypot(*(np.array(self.history[k][0][:2]) - center)))
-        keys = [k for k in keys if np.hypot(*(np.array(self.history[k][0][:2]) - center)) <= AGENT_RADIUS]
+        keys = list(self.history)
+        now = np.array([self.history[k][0][:2] for k in keys]).reshape(-1, 2)
+        dist = np.hypot(now[:, 0] - center[0], now[:, 1] - center[1])
+        order = [keys[i] for i in np.argsort(dist, kind="stable") if dist[i] <= AGENT_RADIUS]
         out = {
             "agents": np.zeros((N_AGENTS, AGENT_HISTORY, len(AGENT_FEATURES)), np.float32),
             "mask": np.zeros((N_AGENTS, AGENT_HISTORY), np.float32),
             "id": np.full((N_AGENTS,), -1, np.int64),
         }
-        for slot, key in enumerate(keys[:N_AGENTS]):
+        for slot, key in enumerate(order[:N_AGENTS]):
             hist = np.array(self.history[key], dtype=np.float32)
             out["agents"][slot, :len(hist)] = hist
             out["mask"][slot, :len(hist)] = 1.0

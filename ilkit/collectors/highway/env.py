@@ -1,5 +1,8 @@
 """`DrivingEnv`: a gymnasium env over an ilkit scenario that observes ilkit's world-frame features.
 
+With `deferred=True` (collection), observations hold the frame's scene record (`features.SCENE_KEYS`)
+in place of the context features and risk labels, which `features.SceneFeatures` builds later from them.
+
 Actions are physical: (acceleration m/s², steering rad), float32. They are rounded to float32 before they
 are executed, so a recorded action replays bit-exactly.
 """
@@ -15,7 +18,7 @@ import numpy as np
 
 from ilkit.collectors.highway import context as ctx
 from ilkit.collectors.highway.ego import ACCELERATION_RANGE, STEERING_RANGE, to_normalized
-from ilkit.collectors.highway.risk import risk_labels
+from ilkit.collectors.highway.features import SceneFeatures
 from ilkit.collectors.highway.scenarios import FPS, get_scenario
 
 IMAGE_SIZE = 96  # px, square top-down camera
@@ -36,9 +39,11 @@ class DrivingEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": FPS}
 
-    def __init__(self, scenario: str, images: bool = True, config: dict[str, Any] | None = None) -> None:
+    def __init__(self, scenario: str, images: bool = True, config: dict[str, Any] | None = None,
+                 deferred: bool = False) -> None:
         self.spec_ = get_scenario(scenario)
         self.images = images
+        self.deferred = deferred
         self.config = self.spec_.full_config(config)
         if images:
             _headless_rendering()
@@ -59,7 +64,7 @@ class DrivingEnv(gym.Env):
         super().reset(seed=seed)
         self.sim.reset(seed=seed)
         self.map = ctx.MapCache(self.sim.road.network, self.sim.goal, self.sim.route)
-        self.tracker = ctx.AgentTracker()
+        self.features = SceneFeatures(self.map)
         self._prev_state = None
         self.steps = 0
         return self._observe(), self._info()
@@ -78,30 +83,27 @@ class DrivingEnv(gym.Env):
     def command(self, planned_lane_id: int | None = None) -> int:
         return ctx.navigation_command(self.sim, self.map, planned_lane_id)
 
-    def _observe(self) -> dict[str, np.ndarray]:
+    def complete(self, obs: dict[str, Any]) -> dict[str, Any]:
+        """The full observation of a deferred one; call it on every observation of the episode, in order."""
+        frame, self.risk = self.features.complete(obs)
+        return frame
+
+    def _observe(self) -> dict[str, Any]:
         ego = self.sim.vehicle
         state = ctx.ego_state(ego, self._prev_state, self.dt)
         self._prev_state = state
-        self.tracker.update(self.sim.road.vehicles, ego)
-        agents = self.tracker.nearest(ego.position)
-        lanes = self.map.polylines_near(ego.position)
-        route, route_mask = self.map.route_ahead(ego.position)
+        keys, vehicles = ctx.scene_vehicles(self.sim.road.vehicles, ego)
         obs = {
             "observation.state": state,
-            "observation.agents": agents["agents"],
-            "observation.agents_mask": agents["mask"],
-            "observation.agents_id": agents["id"],
-            "observation.lanes": lanes["points"],
-            "observation.lanes_width": lanes["width"],
-            "observation.lanes_goal_dist": lanes["goal_dist"],
-            "observation.lanes_mask": lanes["mask"],
-            "observation.lanes_meta": lanes["meta"],
+            "scene.position": np.array(ego.position, dtype=np.float64),
+            "scene.keys": keys,
+            "scene.vehicles": vehicles,
             "observation.goal": np.asarray(self.sim.goal_position, dtype=np.float32),
-            "observation.route": route,
-            "observation.route_mask": route_mask,
             "observation.command": np.array([self.command()], dtype=np.int64),
         }
-        self.risk = risk_labels(state, agents["agents"][:, 0], agents["mask"][:, 0])
+        self.risk = None
+        if not self.deferred:
+            obs = self.complete(obs)
         if self.images:
             obs["observation.images.topdown"] = self.render()
         return obs

@@ -66,8 +66,8 @@ def make_expert() -> ChompExpert:
     return ChompExpert()
 
 
-def storage(frame: dict[str, Any]) -> dict[str, Any]:
-    return frame
+def storage(ep: Episode) -> list[dict[str, Any]]:
+    return ep.frames
 
 
 def observation_frame(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
