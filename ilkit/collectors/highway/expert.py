@@ -99,6 +99,20 @@ def _wrap(a: np.ndarray | float) -> np.ndarray | float:
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
+def _unwrap(p: np.ndarray) -> np.ndarray:
+    """`np.unwrap(p)`, bit for bit, without its general machinery when no step reaches pi (most calls)."""
+    if np.all(np.abs(p[1:] - p[:-1]) < np.pi):
+        out = p.copy()
+        out[1:] += 0.0
+        return out
+    return np.unwrap(p)
+
+
+def _pad_edge(a: np.ndarray, w: int) -> np.ndarray:
+    """`np.pad(a, ((w, w), ...), mode="edge")` along the first axis."""
+    return np.concatenate([np.repeat(a[:1], w, axis=0), a, np.repeat(a[-1:], w, axis=0)])
+
+
 class _Lanes:
     """Vectorised centreline samples of a static road network (curved lanes cached densely)."""
 
@@ -240,10 +254,12 @@ class Expert:
         xy, _ = self.lanes.along(segs, s)
         w = SMOOTH_BASE // 2
         kernel = np.ones(2 * w + 1) / (2 * w + 1)
-        padded = np.pad(xy, ((w, w), (0, 0)), mode="edge")
+        padded = _pad_edge(xy, w)
         xy = np.stack([np.convolve(padded[:, j], kernel, mode="valid") for j in range(2)], -1)
-        d = np.gradient(xy, axis=0)
-        return segs, s, xy, np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+        d = np.empty_like(xy)  # np.gradient(xy, axis=0)
+        d[1:-1] = (xy[2:] - xy[:-2]) / 2.0
+        d[0], d[-1] = xy[1] - xy[0], xy[-1] - xy[-2]
+        return segs, s, xy, _unwrap(np.arctan2(d[:, 1], d[:, 0]))
 
     def _wreck_offset(self, ego, others, s: np.ndarray, xy: np.ndarray, psi: np.ndarray) -> tuple[float, list]:
         """Lateral path shift (m) that passes the static NPCs ahead (crashed or stuck behind a wreck, and not
@@ -308,7 +324,7 @@ class Expert:
     def _desired_speed(self, ego, s: np.ndarray, psi: np.ndarray) -> float:
         limit = self.lanes.network.get_lane(self.lane).speed_limit or 20.0
         w = CURVE_BASE // 2
-        padded = np.pad(np.unwrap(psi), w, mode="edge")
+        padded = _pad_edge(_unwrap(psi), w)
         curvature = np.abs(padded[2 * w:] - padded[:-2 * w]) / CURVE_BASE + 1e-6
         v_curve = np.sqrt(self.params.lat_acc / curvature)
         dist = np.maximum(s - ego.LENGTH / 2, 0.0)
@@ -326,10 +342,12 @@ class Expert:
     # ---- scene ----------------------------------------------------------------------------------
     def _on_path(self, ego, others, xy: np.ndarray, psi: np.ndarray, s: np.ndarray) -> list[tuple[float, object]]:
         """(bumper gap along the path, vehicle) of vehicles on the path ahead and heading along it."""
+        if not others:
+            return []
+        d_all = np.array([o.position for o in others])[:, None, :] - xy[None]
+        nearest = np.argmin(np.einsum("nij,nij->ni", d_all, d_all), axis=1)
         out = []
-        for o in others:
-            d = o.position - xy
-            k = int(np.argmin(np.einsum("ij,ij->i", d, d)))
+        for o, k, d in zip(others, nearest.tolist(), d_all):
             if k == len(s) - 1 or (k == 0 and np.dot(d[0], [np.cos(psi[0]), np.sin(psi[0])]) < 0):
                 continue
             lat = -np.sin(psi[k]) * d[k, 0] + np.cos(psi[k]) * d[k, 1]
@@ -600,8 +618,10 @@ class Expert:
         segs, s, xy, psi = self._path(self.lane, ego, length)
         v_des = self._desired_speed(ego, s, psi)
         if self.params.lane_changes:
+            lane = self.lane
             self._lane_change(ego, others, v_des)
-            segs, s, xy, psi = self._path(self.lane, ego, length)
+            if self.lane != lane:
+                segs, s, xy, psi = self._path(self.lane, ego, length)
         near = self._on_path(ego, others, xy, psi, s)
         passed = []
         if not self.params.lane_changes:
