@@ -4,8 +4,11 @@
 
 Rows:
 - raw: the scenario's highway-env env stepping the expert's recorded actions (nothing else);
-- features: ilkit's `DrivingEnv` stepping the same actions (adds world-frame feature extraction);
-- expert: `DrivingEnv` driven by the expert, nothing written (adds the expert's planning);
+- scene records: the collection env (`DrivingEnv(deferred=True)`) stepping the same actions: it adds the
+  per-frame scene records, from which the writer process later builds the context features;
+- expert: the collection env driven by the expert, nothing written: the simulating loop of a collection;
+- expert, features in the loop: the same with the context features built in the loop (`DrivingEnv` as
+  evaluation uses it), for comparison;
 - collect: `ilkit collect` without images, with images, and without images on 2 workers (adds LeRobot
   writing, atomic per-episode commits and the final compaction; wall clock, start-up included);
 - collect, steady state: the extra frames over the extra seconds of a collection of twice as many
@@ -73,7 +76,8 @@ def main() -> None:
     episode_of = np.asarray(ds.hf_dataset.with_format("numpy")["episode_index"])
     per_episode = [actions[episode_of == i] for i in range(len(log))]
 
-    env = DrivingEnv(args.env, images=False, config=cfg)
+    env = DrivingEnv(args.env, images=False, config=cfg, deferred=True)
+    eager_env = DrivingEnv(args.env, images=False, config=cfg)
 
     def raw() -> int:
         n = 0
@@ -84,7 +88,7 @@ def main() -> None:
                 n += 1
         return n
 
-    def features() -> int:
+    def records() -> int:
         n = 0
         for e, acts in zip(log, per_episode):
             env.reset(seed=e["seed"])
@@ -93,11 +97,12 @@ def main() -> None:
                 n += 1
         return n
 
-    def expert() -> int:
+    def expert(on=env) -> int:
         ex = Expert()
-        return sum(len(run_episode(env, ex, e["seed"]).frames) for e in log)
+        return sum(len(run_episode(on, ex, e["seed"]).frames) for e in log)
 
-    stages = (("raw highway-env", raw), ("+ features", features), ("+ expert", expert))
+    stages = (("raw highway-env", raw), ("+ scene records", records), ("+ expert", expert),
+              ("+ expert, features in the loop", lambda: expert(eager_env)))
     best: dict[str, tuple[float, int]] = {}
     for _ in range(2):
         for name, fn in stages:

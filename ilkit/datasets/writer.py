@@ -33,6 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from ilkit.datasets import lerobot_speedups
+
 ILKIT_EPISODES = "meta/ilkit_episodes.jsonl"
 ILKIT_COLLECTION = "meta/ilkit_collection.json"
 _IMMUTABLE = ("data/", "videos/", "meta/episodes/")
@@ -144,6 +146,7 @@ class EpisodeWriter:
 
         datasets.disable_progress_bars()  # one per saved episode otherwise
         av.logging.set_level(av.logging.ERROR)  # libav's per-file "moving the moov atom" notices
+        lerobot_speedups.apply()
         self.root = Path(root)
         self.repo_id = repo_id
         self.work = self.root.parent / f".{self.root.name}.ilkit-work"

@@ -1,0 +1,95 @@
+"""ilkit's speed-ups of LeRobot's `save_episode` give exactly LeRobot's own results."""
+
+from __future__ import annotations
+
+import json
+from contextlib import contextmanager
+
+import numpy as np
+import pytest
+
+from conftest import SHORT
+
+
+@pytest.fixture(scope="module")
+def episode_buffer():
+    """A real merge episode as LeRobot's writer buffers it: feature -> (frames, dims) array."""
+    from ilkit.collectors.highway import collector
+
+    env = collector.make_env("merge", images=False, config=SHORT)
+    frames = list(collector.storage(collector.run_episode(env, collector.make_expert(), seed=3)))
+    features = collector.features(images=False)
+    return {k: np.stack([f[k] for f in frames]) for k in features}, features
+
+
+@contextmanager
+def lerobots_own_stats():
+    """LeRobot's own histogram and quantile code, for the duration of the block."""
+    from lerobot.datasets.compute_stats import RunningQuantileStats
+
+    from ilkit.datasets import lerobot_speedups
+
+    lerobot_speedups.apply()
+    RunningQuantileStats._update_histograms = lerobot_speedups.ORIGINALS["update_histograms"]
+    RunningQuantileStats._compute_quantiles = lerobot_speedups.ORIGINALS["compute_quantiles"]
+    try:
+        yield
+    finally:
+        RunningQuantileStats._update_histograms = lerobot_speedups.exact_histograms
+        RunningQuantileStats._compute_quantiles = lerobot_speedups.exact_quantiles
+
+
+def _assert_same(ours: dict, theirs: dict, what: str) -> None:
+    assert set(ours) == set(theirs) and "q99" in theirs
+    for stat in theirs:
+        np.testing.assert_array_equal(ours[stat], theirs[stat], err_msg=f"{what} {stat}")
+
+
+def test_vectorised_stats_equal_lerobots_bit_for_bit(episode_buffer):
+    from lerobot.datasets.compute_stats import compute_episode_stats
+
+    from ilkit.datasets import lerobot_speedups
+
+    buffer, features = episode_buffer
+    lerobot_speedups.apply()
+    ours = compute_episode_stats(buffer, features)
+    with lerobots_own_stats():
+        theirs = compute_episode_stats(buffer, features)
+    assert set(ours) == set(theirs) and "observation.lanes" in ours
+    for key in theirs:
+        _assert_same(ours[key], theirs[key], key)
+
+
+def test_vectorised_stats_on_ties_edges_and_constant_columns():
+    from lerobot.datasets.compute_stats import get_feature_stats
+
+    from ilkit.datasets import lerobot_speedups
+
+    rng = np.random.default_rng(0)
+    batch = np.stack([rng.normal(size=300), np.full(300, 7.0), rng.integers(0, 3, 300).astype(float),
+                      np.r_[np.zeros(299), 1e7], rng.uniform(-1, 1, 300)], -1).astype(np.float32)
+    lerobot_speedups.apply()
+    ours = get_feature_stats(batch, axis=0, keepdims=False)
+    with lerobots_own_stats():
+        theirs = get_feature_stats(batch, axis=0, keepdims=False)
+    _assert_same(ours, theirs, "synthetic")
+
+
+def test_skipped_embedding_returns_what_lerobots_would(episode_buffer):
+    import datasets
+    from lerobot.datasets.feature_utils import get_hf_features_from_features
+
+    from ilkit.datasets import lerobot_speedups
+
+    buffer, features = episode_buffer
+    lerobot_speedups.apply()
+    embed = lerobot_speedups.ORIGINALS["embed_images"]
+    hf_features = get_hf_features_from_features(features)
+    ds = datasets.Dataset.from_dict({k: buffer[k] for k in hf_features}, features=hf_features, split="train")
+    skipped = lerobot_speedups.skip_identity_embedding(embed)(ds)
+    assert skipped is ds
+    theirs, ours = embed(ds).with_format("arrow")[:], ds.with_format("arrow")[:]
+    assert theirs.equals(ours)
+    meta = {t: json.loads(table.schema.metadata[b"huggingface"]) for t, table in (("theirs", theirs), ("ours", ours))}
+    meta["theirs"].pop("fingerprint")  # the id of datasets' map cache, which LeRobot copies into the parquet schema
+    assert meta["theirs"] == meta["ours"]
