@@ -3,7 +3,7 @@
 A driving frame holds ~4,800 floats, and LeRobot's per-episode work loops over them in Python:
 - `RunningQuantileStats` builds one 5,000-bin histogram per dimension (`np.histogram`, one call each) and
   then one cumulative sum per dimension *and* quantile: ~1.1 s of a 200-frame episode's 1.8 s commit.
-  `exact_histograms` and `exact_quantiles` do the same arithmetic on whole arrays;
+  `exact_histograms` and `exact_quantiles` do the same arithmetic with a few array operations per dimension;
 - `embed_images` runs a row-by-row `datasets.map` on every episode, even when no column holds images.
 
 Both give LeRobot's own results (`tests/test_writer.py` compares them with LeRobot's code on a real
@@ -29,25 +29,22 @@ def exact_histograms(self, batch: np.ndarray) -> None:
 
 
 def exact_quantiles(self) -> list[np.ndarray]:
-    """`RunningQuantileStats._compute_quantiles`, with one cumulative sum per dimension instead of one per
-    dimension and quantile."""
-    hist = np.stack(self._histograms)
-    edges = np.stack(self._bin_edges)
-    cumsum = np.cumsum(hist, axis=1)
-    rows = np.arange(len(hist))
-    results = []
-    for q in self._quantile_list:
-        target = q * self._count
-        idx = (cumsum < target).sum(axis=1)  # np.searchsorted(cumsum[i], target) for every row
-        inside = np.clip(idx, 1, hist.shape[1] - 1)
-        before = cumsum[rows, inside - 1]
-        in_bin = cumsum[rows, inside] - before
-        lo, hi = edges[rows, inside], edges[rows, inside + 1]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            value = np.where(in_bin == 0, lo, lo + ((target - before) / in_bin) * (hi - lo))
-        value = np.where(idx == 0, edges[:, 0], value)
-        results.append(np.where(idx >= hist.shape[1], edges[:, -1], value))
-    return results
+    """`RunningQuantileStats._compute_quantiles`, with one cumulative sum and one search per dimension for
+    all quantiles instead of one of each per dimension and quantile."""
+    targets = np.array([q * self._count for q in self._quantile_list])
+    n_bins = self._num_quantile_bins
+    out = np.empty((len(targets), len(self._histograms)))
+    for i, (hist, edges) in enumerate(zip(self._histograms, self._bin_edges, strict=True)):
+        cumsum = np.cumsum(hist)
+        idx = np.searchsorted(cumsum, targets)
+        inside = np.clip(idx, 1, n_bins - 1)
+        before = cumsum[inside - 1]
+        in_bin = cumsum[inside] - before
+        lo, hi = edges[inside], edges[inside + 1]
+        fraction = np.divide(targets - before, in_bin, out=np.zeros_like(targets), where=in_bin != 0)
+        value = np.where(in_bin == 0, lo, lo + fraction * (hi - lo))
+        out[:, i] = np.where(idx == 0, edges[0], np.where(idx >= n_bins, edges[-1], value))
+    return list(out)
 
 
 def skip_identity_embedding(embed):

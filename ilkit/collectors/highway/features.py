@@ -11,8 +11,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-
 from ilkit.collectors.highway import context as ctx
 from ilkit.collectors.highway.risk import risk_labels
 

@@ -66,7 +66,7 @@ def _agent_tracks(values: list[Any], times: np.ndarray) -> list[dict[str, np.nda
 
 def agent_features(values: list[Any], times: np.ndarray, states: np.ndarray) -> list[dict[str, np.ndarray]]:
     """observation.agents/_mask/_id per frame with the collectors' tracker (nearest 32 within 50 m, history 5)."""
-    from ilkit.collectors.highway.context import AgentTracker
+    from ilkit.collectors.highway.context import AgentTracker, scene_vehicles
 
     tracker, objects, out = AgentTracker(), {}, []
     for frame, state in zip(_agent_tracks(values, times), states):
@@ -76,7 +76,7 @@ def agent_features(values: list[Any], times: np.ndarray, states: np.ndarray) -> 
             obj.position, obj.heading, obj.velocity = v[:2], float(_wrap(v[2])), v[3:5]
             obj.LENGTH, obj.WIDTH = float(v[5]), float(v[6])
             vehicles.append(obj)
-        tracker.update(vehicles, None)
+        tracker.update(*scene_vehicles(vehicles, None))
         out.append(tracker.nearest(state[:2]))
     return out
 
