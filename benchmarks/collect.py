@@ -12,7 +12,12 @@ Rows:
 - collect: `ilkit collect` without images, with images, and without images on 2 workers (adds LeRobot
   writing, atomic per-episode commits and the final compaction; wall clock, start-up included);
 - collect, steady state: the extra frames over the extra seconds of a collection of twice as many
-  episodes, so the fixed costs (writer start-up, the last commit, the final compaction) cancel.
+  episodes, so the fixed costs (writer start-up, the last commit) cancel; the final compaction into
+  LeRobot's large files grows with the episodes and stays in;
+- collect, steady state, committed: within the longer collection, the time from the 4th to the last commit,
+  without start-up and the final compaction (every committed episode is already a readable part of the
+  dataset). The collector registers episode k's commit when it hands over episode k+1, so this window holds
+  the simulation of episodes 6 to the last and the last commit; the row counts those episodes' frames.
 The in-process stages run twice, interleaved, and keep the faster run (this machine is shared and noisy).
 Prints a markdown table; ratios are relative to the raw row of the same run.
 """
@@ -61,12 +66,14 @@ def main() -> None:
     os.environ["HF_DATASETS_CACHE"] = str(tmp / "cache")
     cfg = {"duration": args.duration}
     rows: list[tuple[str, float, int]] = []
+    committed: dict[str, tuple[list[float], list[int]]] = {}
 
     def run_collect(name: str, episodes: int = args.episodes, **kw) -> Path:
         root = tmp / name.replace(" ", "_").replace(",", "")
-        t, _ = _timed(lambda: collect(CollectRequest([args.env], episodes, root, f"local/{root.name}",
-                                                     config=cfg, **kw)).frames)
-        rows.append((name, t, sum(e["length"] for e in read_episode_log(root))))
+        t0 = time.perf_counter()
+        report = collect(CollectRequest([args.env], episodes, root, f"local/{root.name}", config=cfg, **kw))
+        rows.append((name, time.perf_counter() - t0, sum(e["length"] for e in read_episode_log(root))))
+        committed[name] = (report.commits, [e["length"] for e in read_episode_log(root)])
         return root
 
     root = run_collect("collect, no images", images=False)
@@ -110,8 +117,10 @@ def main() -> None:
             best[name] = min(best.get(name, (t, n)), (t, n))
     rows[:0] = [(name, *best[name]) for name, _ in stages]
     run_collect("collect, no images, twice the episodes", images=False, episodes=2 * args.episodes)
-    (_, t1, n1), (_, t2, n2) = (r for r in rows if r[0].startswith("collect, no images") and "workers" not in r[0])
+    (_, t1, n1), (b, t2, n2) = (r for r in rows if r[0].startswith("collect, no images") and "workers" not in r[0])
     rows.append(("collect, no images, steady state", t2 - t1, n2 - n1))
+    commits, lengths = committed[b]
+    rows.append(("collect, no images, steady state, committed", commits[-1] - commits[3], sum(lengths[5:])))
     run_collect("collect, images", images=True)
     run_collect("collect, no images, 2 workers", images=False, workers=2)
 

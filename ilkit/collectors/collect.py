@@ -45,6 +45,7 @@ class CollectReport:
     dropped: int = 0
     seconds: float = 0.0
     t0: float = 0.0
+    commits: list[float] = field(default_factory=list)  # seconds from the start to each episode's commit
     outcomes: dict[str, dict[str, int]] = field(default_factory=dict)
 
     def add(self, scenario: str, outcome: str, frames: int) -> None:
@@ -55,7 +56,9 @@ class CollectReport:
 
     def summary(self) -> str:
         lines = [f"collected {self.episodes} episodes, {self.frames} frames in {self.seconds:.1f} s "
-                 f"({self.frames / max(self.seconds, 1e-9):.1f} frames/s); dropped (non-finite): {self.dropped}"]
+                 f"({self.frames / max(self.seconds, 1e-9):.1f} frames/s; the last episode was committed at "
+                 f"{self.commits[-1] if self.commits else 0.0:.1f} s, then the files were compacted); "
+                 f"dropped (non-finite): {self.dropped}"]
         for sc, per in sorted(self.outcomes.items()):
             n = sum(per.values())
             lines.append(f"  {sc}: expert success {per.get('success', 0) / n:.1%} over {n} episodes "
@@ -168,6 +171,7 @@ def _record(msg, report: CollectReport, bar) -> None:
         report.dropped += 1
         return
     report.add(scenario, outcome, frames)
+    report.commits.append(time.perf_counter() - report.t0)
     bar.update(1)
     bar.set_postfix(frames=report.frames, fps=f"{report.frames / max(time.perf_counter() - report.t0, 1e-9):.0f}")
 
