@@ -13,13 +13,15 @@ from conftest import SHORT
 
 @pytest.fixture(scope="module")
 def episode_buffer():
-    """A real merge episode as LeRobot's writer buffers it: feature -> (frames, dims) array."""
+    """A real merge episode as LeRobot's writer buffers it: feature -> (frames, dims) array, (frames,) for
+    one-element features."""
     from ilkit.collectors.highway import collector
 
     env = collector.make_env("merge", images=False, config=SHORT)
     frames = list(collector.storage(collector.run_episode(env, collector.make_expert(), seed=3)))
     features = collector.features(images=False)
-    return {k: np.stack([f[k] for f in frames]) for k in features}, features
+    buffer = {k: np.stack([f[k] for f in frames]) for k in features}
+    return {k: v.reshape(len(v)) if features[k]["shape"] == (1,) else v for k, v in buffer.items()}, features
 
 
 @contextmanager

@@ -15,7 +15,7 @@ class Episode:
     frames: list[dict[str, Any]] = field(default_factory=list)
     outcome: str = "timeout"
     ret: float = 0.0
-    context: Any = None  # what the simulator's `storage` needs besides the frames (the driving map)
+    context: Any = None  # what the simulator's `storage` needs besides the frames (the road map)
 
     @property
     def finite(self) -> bool:

@@ -47,16 +47,17 @@ class StoredFrames:
     """An episode's frames as LeRobot stores them. Iterating completes the deferred frames (context
     features and risk labels from their scene records), so it runs wherever the episode is written."""
 
-    def __init__(self, frames: list[dict[str, Any]], map_cache: MapCache) -> None:
-        self.frames, self.map = frames, map_cache
+    def __init__(self, frames: list[dict[str, Any]], map_source: tuple) -> None:
+        self.frames, self.map_source = frames, map_source
 
     def __len__(self) -> int:
         return len(self.frames)
 
     def __iter__(self) -> Iterator[dict[str, Any]]:
-        features = SceneFeatures(self.map)
+        deferred = bool(self.frames) and SCENE_KEYS[0] in self.frames[0]  # a DAgger student's are complete
+        features = SceneFeatures(MapCache(*self.map_source)) if deferred else None
         for t, frame in enumerate(self.frames):
-            if SCENE_KEYS[0] in frame:
+            if features is not None:
                 frame, risk = features.complete(frame)
                 frame.update(risk_fields(risk, frame["next.collision"][0], frame["next.offroad"][0]))
                 bad = [k for k, v in frame.items() if v.dtype.kind == "f" and not np.all(np.isfinite(v))]
@@ -95,7 +96,7 @@ def run_episode(env: DrivingEnv, expert: Expert, seed: int,
     label at the student's state (DAgger); the student sees complete frames."""
     obs, info = env.reset(seed=seed)
     expert.reset(env)
-    ep = Episode(env.scenario, seed, context=env.map)
+    ep = Episode(env.scenario, seed, context=env.map_source())
     while True:
         action = np.asarray(expert.act(env), dtype=np.float32)
         obs["observation.command"] = np.array([env.command(expert.planned_lane_id)], dtype=np.int64)

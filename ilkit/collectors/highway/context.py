@@ -222,12 +222,12 @@ def ego_state(ego, prev: np.ndarray | None, dt: float) -> np.ndarray:
                      ax, ay, yaw_rate, ego.LENGTH, ego.WIDTH], dtype=np.float32)
 
 
-def navigation_command(env, map_cache: MapCache, target_lane_id: int | None) -> int:
+def navigation_command(env, target_lane_id: int | None) -> int:
     """High-level command from the route (COMMANDS); lane-change commands come from the planned lane."""
     ego = env.vehicle
     if target_lane_id is not None and target_lane_id != ego.lane_index[2]:
         return COMMANDS.index("change_lane_left" if target_lane_id < ego.lane_index[2] else "change_lane_right")
-    route = map_cache.route
+    route = env.route
     edge = ego.lane_index[:2]
     if edge == env.goal.edge or edge not in route:
         return COMMANDS.index("follow_lane")

@@ -54,7 +54,8 @@ class DrivingEnv(gym.Env):
         self.action_space = gym.spaces.Box(np.array([ACCELERATION_RANGE[0], STEERING_RANGE[0]], np.float32),
                                            np.array([ACCELERATION_RANGE[1], STEERING_RANGE[1]], np.float32))
         self.dt = 1.0 / self.config["policy_frequency"]
-        self.map: ctx.MapCache | None = None
+        self._map: ctx.MapCache | None = None
+        self._features: SceneFeatures | None = None
 
     @property
     def scenario(self) -> str:
@@ -63,8 +64,7 @@ class DrivingEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         self.sim.reset(seed=seed)
-        self.map = ctx.MapCache(self.sim.road.network, self.sim.goal, self.sim.route)
-        self.features = SceneFeatures(self.map)
+        self._map = self._features = None
         self._prev_state = None
         self.steps = 0
         return self._observe(), self._info()
@@ -80,12 +80,25 @@ class DrivingEnv(gym.Env):
     def render(self) -> np.ndarray | None:
         return self.sim.render() if self.images else None
 
+    @property
+    def map(self) -> ctx.MapCache:
+        """The episode's static lane samples, built on first use (a deferred env never needs them)."""
+        if self._map is None:
+            self._map = ctx.MapCache(*self.map_source())
+        return self._map
+
+    def map_source(self) -> tuple[Any, Any, list]:
+        """What `MapCache` is built from: the road network, the goal and the route (picklable)."""
+        return self.sim.road.network, self.sim.goal, self.sim.route
+
     def command(self, planned_lane_id: int | None = None) -> int:
-        return ctx.navigation_command(self.sim, self.map, planned_lane_id)
+        return ctx.navigation_command(self.sim, planned_lane_id)
 
     def complete(self, obs: dict[str, Any]) -> dict[str, Any]:
         """The full observation of a deferred one; call it on every observation of the episode, in order."""
-        frame, self.risk = self.features.complete(obs)
+        if self._features is None:
+            self._features = SceneFeatures(self.map)
+        frame, self.risk = self._features.complete(obs)
         return frame
 
     def _observe(self) -> dict[str, Any]:
