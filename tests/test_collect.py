@@ -53,6 +53,7 @@ def test_replaying_recorded_actions_reproduces_the_episode(tmp_path, scenario):
     for t, action in enumerate(cols["action"]):
         obs = flatten(obs)
         for k in keys:
+            # the stored command comes from the expert's planned lane, which the env alone cannot know
             replayed[k].append(cols[k][t] if k == "observation.command" else obs[k])
         replayed["risk.min_dist"].append([info["risk"]["min_dist"]])
         replayed["risk.ttc"].append([info["risk"]["ttc"]])

@@ -566,7 +566,7 @@ class Expert:
                 return float(self._idm(ego.speed, v_des, near[0][0], near[0][1].speed))
             return float(self._idm(ego.speed, v_des, None, None))
 
-        a_now = accel(self.lane)
+        a_now = None
         best, best_gain = None, 0.4
         for j in (i - 1, i + 1):
             if not 0 <= j < len(net.graph[a][b]) or net.get_lane((a, b, j)).forbidden:
@@ -575,6 +575,7 @@ class Expert:
             s_e = target.local_coordinates(ego.position)[0]
             if not self._gap_safe(ego, others, target, (a, b, j), s_e):
                 continue
+            a_now = accel(self.lane) if a_now is None else a_now
             a_new = accel((a, b, j))
             gain = a_new - a_now + (0.1 if j > i else 0.0)
             if gain > best_gain:
