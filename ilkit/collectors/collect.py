@@ -57,7 +57,7 @@ class CollectReport:
     def summary(self) -> str:
         lines = [f"collected {self.episodes} episodes, {self.frames} frames in {self.seconds:.1f} s "
                  f"({self.frames / max(self.seconds, 1e-9):.1f} frames/s; the last episode was committed at "
-                 f"{self.commits[-1] if self.commits else 0.0:.1f} s, then the files were compacted); "
+                 f"{self.commits[-1] if self.commits else 0.0:.1f} s, then the files were compacted or merged); "
                  f"dropped (non-finite): {self.dropped}"]
         for sc, per in sorted(self.outcomes.items()):
             n = sum(per.values())
@@ -214,9 +214,9 @@ def collect(req: CollectRequest) -> CollectReport:
             _collect_parallel(req, root, todo, first, report, bar)
     finally:
         bar.close()
-        report.seconds = time.perf_counter() - report.t0
         if req.workers > 1:
             merge_shards(root, req.repo_id)
+        report.seconds = time.perf_counter() - report.t0
     return report
 
 
