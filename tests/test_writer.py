@@ -77,6 +77,28 @@ def test_vectorised_stats_on_ties_edges_and_constant_columns():
     _assert_same(ours, theirs, "synthetic")
 
 
+def test_vectorised_stats_over_several_updates_that_widen_the_range():
+    """LeRobot's streaming video stats update one tracker batch by batch, re-binning as the range widens."""
+    from lerobot.datasets.compute_stats import RunningQuantileStats
+
+    from ilkit.datasets import lerobot_speedups
+
+    rng = np.random.default_rng(1)
+    batches = [rng.normal(scale=s, size=(64, 3)).astype(np.float32) for s in (1.0, 3.0, 0.5)]
+
+    def run() -> dict:
+        stats = RunningQuantileStats()
+        for b in batches:
+            stats.update(b)
+        return stats.get_statistics()
+
+    lerobot_speedups.apply()
+    ours = run()
+    with lerobots_own_stats():
+        theirs = run()
+    _assert_same(ours, theirs, "three updates")
+
+
 def test_skipped_embedding_returns_what_lerobots_would(episode_buffer):
     import datasets
     from lerobot.datasets.feature_utils import get_hf_features_from_features
