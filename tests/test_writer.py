@@ -117,3 +117,39 @@ def test_skipped_embedding_returns_what_lerobots_would(episode_buffer):
     meta = {t: json.loads(table.schema.metadata[b"huggingface"]) for t, table in (("theirs", theirs), ("ours", ours))}
     meta["theirs"].pop("fingerprint")  # the id of datasets' map cache, which LeRobot copies into the parquet schema
     assert meta["theirs"] == meta["ours"]
+
+
+@pytest.mark.parametrize("images", [False, True])
+def test_relayout_gives_the_dataset_lerobots_aggregation_gives(tmp_path, images):
+    from lerobot.datasets.aggregate import aggregate_datasets
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from ilkit.collectors.highway import collector
+    from ilkit.datasets.writer import EpisodeWriter, relayout
+
+    env, expert = collector.make_env("merge", images=images, config=SHORT), collector.make_expert()
+    src = tmp_path / "src"
+    writer = EpisodeWriter(src, "local/src", collector.features(images=images), collector.FPS, "x",
+                           use_videos=images, collection_meta={})
+    for seed in range(3):
+        writer.add_episode(collector.storage(collector.run_episode(env, expert, seed)), "t", {})
+    writer.close(compact_files=False)
+    assert len(list((src / "data").glob("*/*.parquet"))) == 3
+    aggregate_datasets(["local/src"], "local/src", roots=[src], aggr_root=tmp_path / "theirs")
+    relayout(src, tmp_path / "ours")
+    ours, theirs = (LeRobotDataset("local/src", root=tmp_path / name) for name in ("ours", "theirs"))
+    assert len(list((tmp_path / "ours" / "data").glob("*/*.parquet"))) == 1
+    assert ours.meta.total_episodes == theirs.meta.total_episodes == 3
+    assert ours.meta.total_frames == theirs.meta.total_frames == len(ours)
+    a, b = ours.hf_dataset.with_format("numpy"), theirs.hf_dataset.with_format("numpy")
+    assert a.column_names == b.column_names
+    for key in a.column_names:
+        np.testing.assert_array_equal(np.asarray(a[key]), np.asarray(b[key]), err_msg=key)
+    for key in ("episode_index", "length", "dataset_from_index", "dataset_to_index", "tasks"):
+        assert list(ours.meta.episodes[key]) == list(theirs.meta.episodes[key]), key
+    for i in (0, len(ours) // 2, len(ours) - 1):
+        x, y = ours[i], theirs[i]
+        assert set(x) == set(y)
+        for key in x:
+            if hasattr(x[key], "shape"):
+                np.testing.assert_array_equal(np.asarray(x[key]), np.asarray(y[key]), err_msg=f"{key} at {i}")

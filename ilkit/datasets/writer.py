@@ -114,15 +114,99 @@ def _fix_episode_meta_locations(root: Path) -> None:
             df.to_parquet(path, index=False)
 
 
-def compact(root: Path, repo_id: str, sources: list[Path] | None = None) -> None:
-    """Rewrite `sources` (default: `root` itself) into `root` with LeRobot's default file sizes, atomically."""
-    from lerobot.datasets.aggregate import aggregate_datasets
+def _place(sizes: list[float], max_mb: float, chunks_size: int) -> list[tuple[int, int]]:
+    """(chunk, file) of each item packed in order into files of up to `max_mb`, by LeRobot's rotation rule."""
+    from lerobot.datasets.utils import update_chunk_file_indices
 
+    where, chunk, file, used = [], 0, 0, 0.0
+    for mb in sizes:
+        if where and used + mb >= max_mb:
+            (chunk, file), used = update_chunk_file_indices(chunk, file, chunks_size), 0.0
+        where.append((chunk, file))
+        used += mb
+    return where
+
+
+def relayout(src: Path, out: Path) -> None:
+    """Copy the dataset at `src` to `out` with LeRobot's default data and episode-metadata file sizes.
+
+    The same result as LeRobot's `aggregate_datasets` of one source (`tests/test_writer.py`), in one linear
+    pass: `aggregate_datasets` re-reads and re-converts the growing output file for every input file, so its
+    time grows with the square of the episodes (docs/PERFORMANCE.md). Videos are hard-linked unchanged."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+    from lerobot.datasets.utils import (DEFAULT_DATA_FILE_SIZE_IN_MB, DEFAULT_DATA_PATH, DEFAULT_EPISODES_PATH,
+                                        DEFAULT_VIDEO_FILE_SIZE_IN_MB)
+
+    info = json.loads((src / "meta" / "info.json").read_text())
+    meta_files = sorted((src / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
+    episodes = pa.concat_tables([pq.read_table(p) for p in meta_files], promote_options="permissive")
+    episodes = episodes.take(pc.sort_indices(episodes, [("episode_index", "ascending")]))
+    n = episodes.num_rows
+    src_files = list(zip(episodes["data/chunk_index"].to_pylist(), episodes["data/file_index"].to_pylist()))
+    lengths = episodes["length"].to_pylist()
+
+    def data_path(root: Path, where: tuple[int, int]) -> Path:
+        return root / DEFAULT_DATA_PATH.format(chunk_index=where[0], file_index=where[1])
+
+    rows_in = {f: 0 for f in src_files}
+    for f, length in zip(src_files, lengths):
+        rows_in[f] += length
+    sizes = [data_path(src, f).stat().st_size / 1e6 * length / rows_in[f] for f, length in zip(src_files, lengths)]
+    data_where = _place(sizes, DEFAULT_DATA_FILE_SIZE_IN_MB, info["chunks_size"])
+    writers: dict[tuple[int, int], Any] = {}
+    table, table_of = None, None
+    for ep, f, dst in zip(episodes["episode_index"].to_pylist(), src_files, data_where):
+        if table_of != f:
+            table, table_of = pq.read_table(data_path(src, f)), f
+        part = table.filter(pc.equal(table["episode_index"], ep))
+        if dst not in writers:
+            for w in writers.values():
+                w.close()
+            data_path(out, dst).parent.mkdir(parents=True, exist_ok=True)
+            writers = {dst: pq.ParquetWriter(data_path(out, dst), schema=part.schema, compression="snappy",
+                                             use_dictionary=True)}
+        writers[dst].write_table(part)  # one row group per episode, as LeRobot writes them
+    for w in writers.values():
+        w.close()
+
+    meta_mb = sum(p.stat().st_size for p in meta_files) / 1e6 / max(n, 1)
+    meta_where = _place([meta_mb] * n, DEFAULT_DATA_FILE_SIZE_IN_MB, info["chunks_size"])
+    for name, values in (("data/chunk_index", [c for c, _ in data_where]), ("data/file_index", [f for _, f in data_where]),
+                         ("meta/episodes/chunk_index", [c for c, _ in meta_where]),
+                         ("meta/episodes/file_index", [f for _, f in meta_where])):
+        i = episodes.schema.get_field_index(name)
+        episodes = episodes.set_column(i, episodes.schema.field(i), pa.array(values, episodes.schema.field(i).type))
+    for dst in dict.fromkeys(meta_where):
+        rows = pc.and_(pc.equal(episodes["meta/episodes/chunk_index"], dst[0]),
+                       pc.equal(episodes["meta/episodes/file_index"], dst[1]))
+        path = out / DEFAULT_EPISODES_PATH.format(chunk_index=dst[0], file_index=dst[1])
+        path.parent.mkdir(parents=True, exist_ok=True)
+        pq.write_table(episodes.filter(rows), path)
+
+    info.update(data_files_size_in_mb=DEFAULT_DATA_FILE_SIZE_IN_MB, video_files_size_in_mb=DEFAULT_VIDEO_FILE_SIZE_IN_MB)
+    (out / "meta" / "info.json").write_text(json.dumps(info, indent=4))
+    for name in ("stats.json", "tasks.parquet"):
+        shutil.copy2(src / "meta" / name, out / "meta" / name)
+    if (src / "videos").exists():
+        shutil.copytree(src / "videos", out / "videos", copy_function=os.link)
+
+
+def compact(root: Path, repo_id: str, sources: list[Path] | None = None) -> None:
+    """Rewrite `sources` (default: `root` itself) into `root` with LeRobot's default file sizes, atomically.
+
+    One source is rewritten by `relayout`; several (worker shards) are merged by LeRobot's `aggregate_datasets`."""
     sources = sources or [root]
     out = root.parent / f".{root.name}.ilkit-compact"
     shutil.rmtree(out, ignore_errors=True)
-    aggregate_datasets([repo_id] * len(sources), repo_id, roots=sources, aggr_root=out)
-    _fix_episode_meta_locations(out)
+    if len(sources) == 1:
+        relayout(sources[0], out)
+    else:
+        from lerobot.datasets.aggregate import aggregate_datasets
+
+        aggregate_datasets([repo_id] * len(sources), repo_id, roots=sources, aggr_root=out)
+        _fix_episode_meta_locations(out)
     log = [e for src in sources for e in read_episode_log(src)]
     for i, e in enumerate(log):
         e["episode_index"] = i
