@@ -27,6 +27,7 @@ import queue
 import shutil
 import signal
 import traceback
+from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -150,26 +151,25 @@ def relayout(src: Path, out: Path) -> None:
     def data_path(root: Path, where: tuple[int, int]) -> Path:
         return root / DEFAULT_DATA_PATH.format(chunk_index=where[0], file_index=where[1])
 
-    rows_in = {f: 0 for f in src_files}
+    rows_in = Counter()
     for f, length in zip(src_files, lengths):
         rows_in[f] += length
     sizes = [data_path(src, f).stat().st_size / 1e6 * length / rows_in[f] for f, length in zip(src_files, lengths)]
     data_where = _place(sizes, DEFAULT_DATA_FILE_SIZE_IN_MB, info["chunks_size"])
-    writers: dict[tuple[int, int], Any] = {}
-    table, table_of = None, None
+    writer = writer_of = table = table_of = None
     for ep, f, dst in zip(episodes["episode_index"].to_pylist(), src_files, data_where):
         if table_of != f:
             table, table_of = pq.read_table(data_path(src, f)), f
         part = table.filter(pc.equal(table["episode_index"], ep))
-        if dst not in writers:
-            for w in writers.values():
-                w.close()
+        if writer_of != dst:
+            if writer is not None:
+                writer.close()
             data_path(out, dst).parent.mkdir(parents=True, exist_ok=True)
-            writers = {dst: pq.ParquetWriter(data_path(out, dst), schema=part.schema, compression="snappy",
-                                             use_dictionary=True)}
-        writers[dst].write_table(part)  # one row group per episode, as LeRobot writes them
-    for w in writers.values():
-        w.close()
+            writer = pq.ParquetWriter(data_path(out, dst), schema=part.schema, compression="snappy", use_dictionary=True)
+            writer_of = dst
+        writer.write_table(part)  # one row group per episode, as LeRobot writes them
+    if writer is not None:
+        writer.close()
 
     meta_mb = sum(p.stat().st_size for p in meta_files) / 1e6 / max(n, 1)
     meta_where = _place([meta_mb] * n, DEFAULT_DATA_FILE_SIZE_IN_MB, info["chunks_size"])

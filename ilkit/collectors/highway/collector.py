@@ -50,9 +50,6 @@ class StoredFrames:
     def __init__(self, frames: list[dict[str, Any]], map_source: tuple) -> None:
         self.frames, self.map_source = frames, map_source
 
-    def __len__(self) -> int:
-        return len(self.frames)
-
     def __iter__(self) -> Iterator[dict[str, Any]]:
         deferred = bool(self.frames) and SCENE_KEYS[0] in self.frames[0]  # a DAgger student's are complete
         features = SceneFeatures(MapCache(*self.map_source)) if deferred else None

@@ -181,13 +181,14 @@ class AgentTracker:
 
     def update(self, keys: np.ndarray, rows: np.ndarray) -> None:
         """One frame of `scene_vehicles`."""
-        for key, row in zip(keys.tolist(), rows):
+        keys = keys.tolist()
+        for key, row in zip(keys, rows):
             if key not in self.ids:
                 self.ids[key] = self.next_id
                 self.next_id += 1
                 self.history[key] = deque(maxlen=AGENT_HISTORY)
             self.history[key].appendleft(row)
-        seen = set(keys.tolist())
+        seen = set(keys)
         for key in list(self.history):
             if key not in seen:  # removed from the road; CPython may reuse its id() for a new car
                 del self.history[key]
