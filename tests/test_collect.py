@@ -237,6 +237,39 @@ def test_a_failing_writer_process_is_a_clear_error():
     committed = []
     writer = ProcessWriter(_failing_writer, on_commit=committed.append)
     with pytest.raises(RuntimeError, match="no space left on device"):
-        writer.add_episode([], "task", {}, msg="episode")
+        for _ in range(writer.in_flight + 1):  # episodes queue while the writer starts; the error stops that
+            writer.add_episode([], "task", {}, msg="episode")
     writer.abort()  # after a failure it only reaps the process
     assert committed == [] and not writer._proc.is_alive()
+
+
+class _RecordingWriter:
+    def __init__(self, path: str) -> None:
+        time.sleep(1.0)  # a slow start, like the import of LeRobot and torch
+        self.path = path
+
+    def add_episode(self, frames, task, episode_meta) -> None:
+        with open(self.path, "a") as f:
+            f.write(f"{episode_meta['attempt']}\n")
+
+    def close(self, compact_files: bool = True) -> None:
+        with open(self.path, "a") as f:
+            f.write("closed\n")
+
+
+def test_episodes_queue_while_the_writer_process_starts_and_commit_in_order(tmp_path):
+    from functools import partial
+
+    from ilkit.datasets.writer import ProcessWriter
+
+    path = tmp_path / "commits.txt"
+    committed = []
+    writer = ProcessWriter(partial(_RecordingWriter, str(path)), on_commit=committed.append)
+    for k in range(writer.in_flight):
+        writer.add_episode([], "task", {"attempt": k}, msg=k)
+    assert not writer._ready and committed == []  # nothing waited for the start-up
+    writer.add_episode([], "task", {"attempt": writer.in_flight}, msg=writer.in_flight)  # blocks: in flight is full
+    assert committed and committed == list(range(len(committed)))
+    writer.close()
+    assert committed == list(range(writer.in_flight + 1))
+    assert path.read_text().split() == [str(k) for k in range(writer.in_flight + 1)] + ["closed"]

@@ -325,49 +325,59 @@ def _serve(factory: Callable[[], EpisodeWriter], inbox, outbox) -> None:
 
 class ProcessWriter:
     """Commits episodes in a separate process, so LeRobot's writing runs on another core while the next
-    episode simulates (LeRobot's per-episode work holds the GIL, so a thread would barely overlap).
+    episodes simulate (LeRobot's per-episode work holds the GIL, so a thread would barely overlap).
 
-    `factory` (picklable, called in the writer process) builds the `EpisodeWriter`. At most one episode is
-    in flight: `add_episode` first waits for the previous commit. `on_commit(msg)` is called in the caller's
-    process once an episode is committed, so progress counts committed episodes.
+    `factory` (picklable, called in the writer process) builds the `EpisodeWriter`. Up to `in_flight`
+    episodes wait for their commit: the writer process needs a few seconds to start (it imports LeRobot and
+    torch), and the simulation goes on meanwhile; once started, the writer commits faster than episodes are
+    simulated. `on_commit(msg)` is called in the caller's process once an episode is committed, so progress
+    counts committed episodes.
     """
 
-    def __init__(self, factory: Callable[[], EpisodeWriter], on_commit: Callable[[Any], None]) -> None:
+    def __init__(self, factory: Callable[[], EpisodeWriter], on_commit: Callable[[Any], None],
+                 in_flight: int = 4) -> None:
         ctx = mp.get_context("spawn")
         self._inbox, self._outbox = ctx.Queue(), ctx.Queue()
         self._proc = ctx.Process(target=_serve, args=(factory, self._inbox, self._outbox), name="ilkit-writer")
         self._proc.start()
         self.on_commit = on_commit
+        self.in_flight = in_flight
         self._ready = False
         self._failed = False
         self._pending: list[Any] = []
 
-    def _reply(self) -> None:
+    def _reply(self, block: bool = True) -> bool:
+        """Handle the writer's next reply (readiness or a commit); False if none came (`block=False`)."""
         while True:
             try:
-                kind, detail = self._outbox.get(timeout=1.0)
+                kind, detail = self._outbox.get(timeout=1.0) if block else self._outbox.get_nowait()
             except queue.Empty:
                 if not self._proc.is_alive():
                     self._failed = True
                     raise RuntimeError(f"the dataset writer process died (exit code {self._proc.exitcode}); "
                                        "completed episodes are kept") from None
+                if not block:
+                    return False
                 continue
             if kind == "error":
                 self._failed = True
                 raise RuntimeError(f"the dataset writer failed; completed episodes are kept:\n{detail}")
-            return
+            if not self._ready:
+                self._ready = True
+            elif self._pending:
+                self.on_commit(self._pending.pop(0))
+            return True
 
-    def wait(self) -> None:
-        """Block until the writer is ready and the episode in flight, if any, is committed."""
-        if not self._ready:
+    def wait(self, in_flight: int = 0) -> None:
+        """Handle the replies already there, then block until at most `in_flight` episodes are uncommitted
+        (for 0, also until the writer is ready)."""
+        while self._reply(block=False):
+            pass
+        while len(self._pending) > in_flight or not (in_flight or self._ready):
             self._reply()
-            self._ready = True
-        if self._pending:
-            self._reply()
-            self.on_commit(self._pending.pop())
 
     def add_episode(self, frames: list[dict[str, Any]], task: str, episode_meta: dict[str, Any], msg: Any) -> None:
-        self.wait()
+        self.wait(self.in_flight - 1)
         self._inbox.put(("add_episode", (frames, task, episode_meta)))
         self._pending.append(msg)
 
@@ -378,7 +388,7 @@ class ProcessWriter:
         self._proc.join()
 
     def abort(self) -> None:
-        """Finish the commit in flight (a fully simulated episode is kept), then drop the work folder."""
+        """Finish the commits in flight (fully simulated episodes are kept), then drop the work folder."""
         try:
             if not self._failed:
                 self.wait()
