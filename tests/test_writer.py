@@ -119,27 +119,12 @@ def test_skipped_embedding_returns_what_lerobots_would(episode_buffer):
     assert meta["theirs"] == meta["ours"]
 
 
-@pytest.mark.parametrize("images", [False, True])
-def test_relayout_gives_the_dataset_lerobots_aggregation_gives(tmp_path, images):
-    from lerobot.datasets.aggregate import aggregate_datasets
+def _assert_same_dataset(ours_root, theirs_root, repo_id: str, n_episodes: int) -> None:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from ilkit.collectors.highway import collector
-    from ilkit.datasets.writer import EpisodeWriter, relayout
-
-    env, expert = collector.make_env("merge", images=images, config=SHORT), collector.make_expert()
-    src = tmp_path / "src"
-    writer = EpisodeWriter(src, "local/src", collector.features(images=images), collector.FPS, "x",
-                           use_videos=images, collection_meta={})
-    for seed in range(3):
-        writer.add_episode(collector.storage(collector.run_episode(env, expert, seed)), "t", {})
-    writer.close(compact_files=False)
-    assert len(list((src / "data").glob("*/*.parquet"))) == 3
-    aggregate_datasets(["local/src"], "local/src", roots=[src], aggr_root=tmp_path / "theirs")
-    relayout(src, tmp_path / "ours")
-    ours, theirs = (LeRobotDataset("local/src", root=tmp_path / name) for name in ("ours", "theirs"))
-    assert len(list((tmp_path / "ours" / "data").glob("*/*.parquet"))) == 1
-    assert ours.meta.total_episodes == theirs.meta.total_episodes == 3
+    ours, theirs = (LeRobotDataset(repo_id, root=r) for r in (ours_root, theirs_root))
+    assert len(list((ours_root / "data").glob("*/*.parquet"))) == 1
+    assert ours.meta.total_episodes == theirs.meta.total_episodes == n_episodes
     assert ours.meta.total_frames == theirs.meta.total_frames == len(ours)
     a, b = ours.hf_dataset.with_format("numpy"), theirs.hf_dataset.with_format("numpy")
     assert a.column_names == b.column_names
@@ -153,3 +138,59 @@ def test_relayout_gives_the_dataset_lerobots_aggregation_gives(tmp_path, images)
         for key in x:
             if hasattr(x[key], "shape"):
                 np.testing.assert_array_equal(np.asarray(x[key]), np.asarray(y[key]), err_msg=f"{key} at {i}")
+
+
+def _writer(root, images: bool, **kw):
+    from ilkit.collectors.highway import collector
+    from ilkit.datasets.writer import EpisodeWriter
+
+    return EpisodeWriter(root, "local/src", collector.features(images=images), collector.FPS, "x",
+                         use_videos=images, collection_meta={}, **kw)
+
+
+def _episodes(images: bool, seeds):
+    from ilkit.collectors.highway import collector
+
+    env, expert = collector.make_env("merge", images=images, config=SHORT), collector.make_expert()
+    return [list(collector.storage(collector.run_episode(env, expert, seed))) for seed in seeds]
+
+
+@pytest.mark.parametrize("images", [False, True])
+def test_relayout_gives_the_dataset_lerobots_aggregation_gives(tmp_path, images):
+    from lerobot.datasets.aggregate import aggregate_datasets
+
+    from ilkit.datasets.writer import relayout
+
+    src = tmp_path / "src"
+    writer = _writer(src, images, compact_as_written=False)
+    for frames in _episodes(images, range(3)):
+        writer.add_episode(frames, "t", {})
+    writer.close(compact_files=False)
+    assert len(list((src / "data").glob("*/*.parquet"))) == 3
+    aggregate_datasets(["local/src"], "local/src", roots=[src], aggr_root=tmp_path / "theirs")
+    relayout(src, tmp_path / "ours")
+    _assert_same_dataset(tmp_path / "ours", tmp_path / "theirs", "local/src", 3)
+
+
+@pytest.mark.parametrize("images", [False, True])
+def test_a_resumed_collection_compacted_as_written_is_lerobots_aggregation(tmp_path, images):
+    """The writer's compaction, built while it commits (the resumed dataset's episodes first), gives the
+    dataset that LeRobot's `aggregate_datasets` makes of the same per-episode files."""
+    import shutil
+
+    from lerobot.datasets.aggregate import aggregate_datasets
+
+    first, more = _episodes(images, range(2)), _episodes(images, [7])
+    writer = _writer(tmp_path / "start", images, compact_as_written=False)
+    for frames in first:
+        writer.add_episode(frames, "t", {})
+    writer.close(compact_files=False)
+    for name in ("ours", "per-episode"):
+        shutil.copytree(tmp_path / "start", tmp_path / name)
+        writer = _writer(tmp_path / name, images, compact_as_written=name == "ours")
+        writer.add_episode(more[0], "t", {})
+        writer.close(compact_files=name == "ours")
+    assert len(list((tmp_path / "per-episode" / "data").glob("*/*.parquet"))) == 3
+    assert not list(tmp_path.glob(".*ilkit-*")), "work or compaction folders left behind"
+    aggregate_datasets(["local/src"], "local/src", roots=[tmp_path / "per-episode"], aggr_root=tmp_path / "theirs")
+    _assert_same_dataset(tmp_path / "ours", tmp_path / "theirs", "local/src", 3)

@@ -70,7 +70,7 @@ def shards_dir(root: Path) -> Path:
     return root.parent / f".{root.name}.ilkit-shards"
 
 
-def _writer(root: Path, req: CollectRequest):
+def _writer(root: Path, req: CollectRequest, compact: bool = True):
     from ilkit.datasets.writer import EpisodeWriter
 
     sim = simulator(req.scenarios)
@@ -79,7 +79,7 @@ def _writer(root: Path, req: CollectRequest):
             "scenarios": {s: sim.scenario_config(s, req.config) for s in req.scenarios},
             "expert": {"name": expert.name, "version": expert.version}, "images": req.images}
     return EpisodeWriter(root, req.repo_id, sim.features(images=req.images), sim.FPS, sim.ROBOT_TYPE,
-                         use_videos=req.images, collection_meta=meta)
+                         use_videos=req.images, collection_meta=meta, compact_as_written=compact)
 
 
 def _next_attempt(root: Path) -> int:
@@ -102,9 +102,9 @@ def _run_worker(req: CollectRequest, root: Path, quota: int, first: int, stride:
     from ilkit.datasets.writer import InlineWriter, ProcessWriter
 
     if req.workers == 1 and (os.cpu_count() or 1) > 1:
-        writer = ProcessWriter(partial(_writer, root, req), on_commit=queue.put)
+        writer = ProcessWriter(partial(_writer, root, req, compact), on_commit=queue.put)
     else:
-        writer = InlineWriter(_writer(root, req), on_commit=queue.put)
+        writer = InlineWriter(_writer(root, req, compact), on_commit=queue.put)
     try:
         _drive(req, writer, quota, first, stride, queue)
     except BaseException:

@@ -27,7 +27,6 @@ import queue
 import shutil
 import signal
 import traceback
-from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -115,82 +114,150 @@ def _fix_episode_meta_locations(root: Path) -> None:
             df.to_parquet(path, index=False)
 
 
-def _place(sizes: list[float], max_mb: float, chunks_size: int) -> list[tuple[int, int]]:
-    """(chunk, file) of each item packed in order into files of up to `max_mb`, by LeRobot's rotation rule."""
-    from lerobot.datasets.utils import update_chunk_file_indices
+class _Rotation:
+    """(chunk, file) of items packed in order into files of up to `max_mb`, by LeRobot's rotation rule."""
 
-    where, chunk, file, used = [], 0, 0, 0.0
-    for mb in sizes:
-        if where and used + mb >= max_mb:
-            (chunk, file), used = update_chunk_file_indices(chunk, file, chunks_size), 0.0
-        where.append((chunk, file))
-        used += mb
-    return where
+    def __init__(self, max_mb: float, chunks_size: int) -> None:
+        self.max_mb, self.chunks_size = max_mb, chunks_size
+        self.where: tuple[int, int] | None = None
+        self.used = 0.0
+
+    def place(self, mb: float) -> tuple[int, int]:
+        from lerobot.datasets.utils import update_chunk_file_indices
+
+        if self.where is None:
+            self.where = (0, 0)
+        elif self.used + mb >= self.max_mb:
+            self.where, self.used = update_chunk_file_indices(*self.where, self.chunks_size), 0.0
+        self.used += mb
+        return self.where
+
+
+def _data_path(root: Path, where: tuple[int, int]) -> Path:
+    from lerobot.datasets.utils import DEFAULT_DATA_PATH
+
+    return root / DEFAULT_DATA_PATH.format(chunk_index=where[0], file_index=where[1])
+
+
+def episode_rows(src: Path, meta_file: Path | None = None):
+    """(one-row episode-metadata table, its share of the metadata file in MB) for each episode of `src` in
+    order, or only for those in `meta_file`."""
+    import pyarrow.parquet as pq
+
+    files = [meta_file] if meta_file else sorted((src / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
+    tables = [(pq.read_table(p), p.stat().st_size / 1e6) for p in files]
+    rows = [(t.slice(i, 1), mb / t.num_rows) for t, mb in tables for i in range(t.num_rows)]
+    rows.sort(key=lambda r: r[0]["episode_index"][0].as_py())
+    yield from rows
+
+
+class Relayout:
+    """Writes the episodes of a dataset, in order, into data and episode-metadata files of LeRobot's default
+    sizes: what LeRobot's `aggregate_datasets` of one source gives (`tests/test_writer.py`), in one linear
+    pass. `aggregate_datasets` re-reads and re-converts the growing output file for every input file, so its
+    time grows with the square of the episodes (docs/PERFORMANCE.md).
+
+    The writer adds each episode as it is committed, one row group per episode as LeRobot writes them, so
+    closing a collection only writes the episode metadata and links the videos (unchanged)."""
+
+    def __init__(self, out: Path, chunks_size: int) -> None:
+        from lerobot.datasets.utils import DEFAULT_DATA_FILE_SIZE_IN_MB
+
+        shutil.rmtree(out, ignore_errors=True)
+        self.out, self.chunks_size = out, chunks_size
+        self._data = _Rotation(DEFAULT_DATA_FILE_SIZE_IN_MB, chunks_size)
+        self._writer = self._writer_of = None
+        self._source: tuple[Path | None, Any] = (None, None)
+        self._episodes: list[Any] = []
+        self._data_where: list[tuple[int, int]] = []
+        self._meta_mb = 0.0
+
+    def add(self, src: Path, episode, meta_mb: float) -> None:
+        """Append one episode of `src`, given by its one-row episode-metadata table."""
+        import pyarrow.compute as pc
+        import pyarrow.parquet as pq
+
+        path = _data_path(src, (episode["data/chunk_index"][0].as_py(), episode["data/file_index"][0].as_py()))
+        if self._source[0] != path:
+            self._source = (path, pq.read_table(path))
+        table = self._source[1]
+        part = table.filter(pc.equal(table["episode_index"], episode["episode_index"][0]))
+        dst = self._data.place(path.stat().st_size / 1e6 * part.num_rows / table.num_rows)
+        if self._writer_of != dst:
+            self._close_data()
+            _data_path(self.out, dst).parent.mkdir(parents=True, exist_ok=True)
+            self._writer = pq.ParquetWriter(_data_path(self.out, dst), schema=part.schema, compression="snappy",
+                                            use_dictionary=True)
+            self._writer_of = dst
+        self._writer.write_table(part)  # one row group per episode
+        self._episodes.append(episode)
+        self._data_where.append(dst)
+        self._meta_mb += meta_mb
+
+    def _close_data(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+        self._writer = self._writer_of = None
+
+    def abort(self) -> None:
+        self._close_data()
+        shutil.rmtree(self.out, ignore_errors=True)
+
+    def finish(self, src: Path) -> None:
+        """Write the episode metadata and info, and copy or link the rest of `src`, whose episodes were added."""
+        import pyarrow as pa
+        import pyarrow.compute as pc
+        import pyarrow.parquet as pq
+        from lerobot.datasets.utils import (DEFAULT_DATA_FILE_SIZE_IN_MB, DEFAULT_EPISODES_PATH,
+                                            DEFAULT_VIDEO_FILE_SIZE_IN_MB)
+
+        self._close_data()
+        episodes = pa.concat_tables(self._episodes, promote_options="permissive")
+        n = episodes.num_rows
+        meta = _Rotation(DEFAULT_DATA_FILE_SIZE_IN_MB, self.chunks_size)
+        meta_where = [meta.place(self._meta_mb / max(n, 1)) for _ in range(n)]
+        for name, values in (("data/chunk_index", [c for c, _ in self._data_where]),
+                             ("data/file_index", [f for _, f in self._data_where]),
+                             ("meta/episodes/chunk_index", [c for c, _ in meta_where]),
+                             ("meta/episodes/file_index", [f for _, f in meta_where])):
+            i = episodes.schema.get_field_index(name)
+            episodes = episodes.set_column(i, episodes.schema.field(i), pa.array(values, episodes.schema.field(i).type))
+        for dst in dict.fromkeys(meta_where):
+            rows = pc.and_(pc.equal(episodes["meta/episodes/chunk_index"], dst[0]),
+                           pc.equal(episodes["meta/episodes/file_index"], dst[1]))
+            path = self.out / DEFAULT_EPISODES_PATH.format(chunk_index=dst[0], file_index=dst[1])
+            path.parent.mkdir(parents=True, exist_ok=True)
+            pq.write_table(episodes.filter(rows), path)
+
+        info = json.loads((src / "meta" / "info.json").read_text())
+        info.update(data_files_size_in_mb=DEFAULT_DATA_FILE_SIZE_IN_MB, video_files_size_in_mb=DEFAULT_VIDEO_FILE_SIZE_IN_MB)
+        (self.out / "meta" / "info.json").write_text(json.dumps(info, indent=4))
+        for name in ("stats.json", "tasks.parquet"):
+            shutil.copy2(src / "meta" / name, self.out / "meta" / name)
+        if (src / "videos").exists():
+            shutil.copytree(src / "videos", self.out / "videos", copy_function=os.link)
 
 
 def relayout(src: Path, out: Path) -> None:
-    """Copy the dataset at `src` to `out` with LeRobot's default data and episode-metadata file sizes.
+    """Copy the dataset at `src` to `out` with LeRobot's default data and episode-metadata file sizes."""
+    layout = Relayout(out, json.loads((src / "meta" / "info.json").read_text())["chunks_size"])
+    for episode, meta_mb in episode_rows(src):
+        layout.add(src, episode, meta_mb)
+    layout.finish(src)
 
-    The same result as LeRobot's `aggregate_datasets` of one source (`tests/test_writer.py`), in one linear
-    pass: `aggregate_datasets` re-reads and re-converts the growing output file for every input file, so its
-    time grows with the square of the episodes (docs/PERFORMANCE.md). Videos are hard-linked unchanged."""
-    import pyarrow as pa
-    import pyarrow.compute as pc
-    import pyarrow.parquet as pq
-    from lerobot.datasets.utils import (DEFAULT_DATA_FILE_SIZE_IN_MB, DEFAULT_DATA_PATH, DEFAULT_EPISODES_PATH,
-                                        DEFAULT_VIDEO_FILE_SIZE_IN_MB)
 
-    info = json.loads((src / "meta" / "info.json").read_text())
-    meta_files = sorted((src / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
-    episodes = pa.concat_tables([pq.read_table(p) for p in meta_files], promote_options="permissive")
-    episodes = episodes.take(pc.sort_indices(episodes, [("episode_index", "ascending")]))
-    n = episodes.num_rows
-    src_files = list(zip(episodes["data/chunk_index"].to_pylist(), episodes["data/file_index"].to_pylist()))
-    lengths = episodes["length"].to_pylist()
-
-    def data_path(root: Path, where: tuple[int, int]) -> Path:
-        return root / DEFAULT_DATA_PATH.format(chunk_index=where[0], file_index=where[1])
-
-    rows_in = Counter()
-    for f, length in zip(src_files, lengths):
-        rows_in[f] += length
-    sizes = [data_path(src, f).stat().st_size / 1e6 * length / rows_in[f] for f, length in zip(src_files, lengths)]
-    data_where = _place(sizes, DEFAULT_DATA_FILE_SIZE_IN_MB, info["chunks_size"])
-    writer = writer_of = table = table_of = None
-    for ep, f, dst in zip(episodes["episode_index"].to_pylist(), src_files, data_where):
-        if table_of != f:
-            table, table_of = pq.read_table(data_path(src, f)), f
-        part = table.filter(pc.equal(table["episode_index"], ep))
-        if writer_of != dst:
-            if writer is not None:
-                writer.close()
-            data_path(out, dst).parent.mkdir(parents=True, exist_ok=True)
-            writer = pq.ParquetWriter(data_path(out, dst), schema=part.schema, compression="snappy", use_dictionary=True)
-            writer_of = dst
-        writer.write_table(part)  # one row group per episode, as LeRobot writes them
-    if writer is not None:
-        writer.close()
-
-    meta_mb = sum(p.stat().st_size for p in meta_files) / 1e6 / max(n, 1)
-    meta_where = _place([meta_mb] * n, DEFAULT_DATA_FILE_SIZE_IN_MB, info["chunks_size"])
-    for name, values in (("data/chunk_index", [c for c, _ in data_where]), ("data/file_index", [f for _, f in data_where]),
-                         ("meta/episodes/chunk_index", [c for c, _ in meta_where]),
-                         ("meta/episodes/file_index", [f for _, f in meta_where])):
-        i = episodes.schema.get_field_index(name)
-        episodes = episodes.set_column(i, episodes.schema.field(i), pa.array(values, episodes.schema.field(i).type))
-    for dst in dict.fromkeys(meta_where):
-        rows = pc.and_(pc.equal(episodes["meta/episodes/chunk_index"], dst[0]),
-                       pc.equal(episodes["meta/episodes/file_index"], dst[1]))
-        path = out / DEFAULT_EPISODES_PATH.format(chunk_index=dst[0], file_index=dst[1])
-        path.parent.mkdir(parents=True, exist_ok=True)
-        pq.write_table(episodes.filter(rows), path)
-
-    info.update(data_files_size_in_mb=DEFAULT_DATA_FILE_SIZE_IN_MB, video_files_size_in_mb=DEFAULT_VIDEO_FILE_SIZE_IN_MB)
-    (out / "meta" / "info.json").write_text(json.dumps(info, indent=4))
-    for name in ("stats.json", "tasks.parquet"):
-        shutil.copy2(src / "meta" / name, out / "meta" / name)
-    if (src / "videos").exists():
-        shutil.copytree(src / "videos", out / "videos", copy_function=os.link)
+def _install(out: Path, root: Path, sources: list[Path]) -> None:
+    """Give the compacted dataset at `out` the sources' episode log and collection record, and swap it in."""
+    log = [e for src in sources for e in read_episode_log(src)]
+    for i, e in enumerate(log):
+        e["episode_index"] = i
+    (out / ILKIT_EPISODES).write_text("".join(json.dumps(e) + "\n" for e in log))
+    shutil.copy2(sources[0] / ILKIT_COLLECTION, out / ILKIT_COLLECTION)
+    if root.exists():
+        exchange(out, root)
+        shutil.rmtree(out)
+    else:
+        out.rename(root)
 
 
 def compact(root: Path, repo_id: str, sources: list[Path] | None = None) -> None:
@@ -207,23 +274,14 @@ def compact(root: Path, repo_id: str, sources: list[Path] | None = None) -> None
 
         aggregate_datasets([repo_id] * len(sources), repo_id, roots=sources, aggr_root=out)
         _fix_episode_meta_locations(out)
-    log = [e for src in sources for e in read_episode_log(src)]
-    for i, e in enumerate(log):
-        e["episode_index"] = i
-    (out / ILKIT_EPISODES).write_text("".join(json.dumps(e) + "\n" for e in log))
-    shutil.copy2(sources[0] / ILKIT_COLLECTION, out / ILKIT_COLLECTION)
-    if root.exists():
-        exchange(out, root)
-        shutil.rmtree(out)
-    else:
-        out.rename(root)
+    _install(out, root, sources)
 
 
 class EpisodeWriter:
     """Appends whole episodes to the LeRobot dataset at `root`; each `add_episode` is one atomic commit."""
 
     def __init__(self, root: Path, repo_id: str, features: dict, fps: int, robot_type: str,
-                 use_videos: bool, collection_meta: dict[str, Any]) -> None:
+                 use_videos: bool, collection_meta: dict[str, Any], compact_as_written: bool = True) -> None:
         import av.logging
         import datasets
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -249,6 +307,11 @@ class EpisodeWriter:
         self.ds.meta.update_chunk_settings(data_files_size_in_mb=_ONE_EPISODE_PER_FILE_MB,
                                            video_files_size_in_mb=_ONE_EPISODE_PER_FILE_MB)
         self.added = 0
+        self.layout = None  # the compacted dataset, built as episodes are committed (`close` swaps it in)
+        if compact_as_written:
+            self.layout = Relayout(self.root.parent / f".{self.root.name}.ilkit-compact", self.ds.meta.info["chunks_size"])
+            for episode, meta_mb in episode_rows(self.work):
+                self.layout.add(self.work, episode, meta_mb)
 
     def add_episode(self, frames: list[dict[str, Any]], task: str, episode_meta: dict[str, Any]) -> None:
         for frame in frames:
@@ -261,16 +324,32 @@ class EpisodeWriter:
             f.write(json.dumps(meta) + "\n")
         publish(self.work, self.root)
         self.added += 1
+        if self.layout is not None:
+            from lerobot.datasets.utils import DEFAULT_EPISODES_PATH
+
+            latest = self.ds.meta.latest_episode
+            meta_file = self.work / DEFAULT_EPISODES_PATH.format(chunk_index=latest["meta/episodes/chunk_index"][0],
+                                                                 file_index=latest["meta/episodes/file_index"][0])
+            for episode, meta_mb in episode_rows(self.work, meta_file):
+                self.layout.add(self.work, episode, meta_mb)
 
     def abort(self) -> None:
         """Drop the unfinished episode; the dataset folder keeps every completed one."""
+        if self.layout is not None:
+            self.layout.abort()
         shutil.rmtree(self.work, ignore_errors=True)
 
     def close(self, compact_files: bool = True) -> None:
-        """Finalize; with `compact_files`, merge the per-episode files into LeRobot's usual large files."""
+        """Finalize; with `compact_files`, swap in LeRobot's usual large files instead of per-episode ones."""
         self.ds.finalize()
         if self.added and compact_files:
-            compact(self.root, self.repo_id)
+            if self.layout is not None:
+                self.layout.finish(self.work)
+                _install(self.layout.out, self.root, [self.work])
+            else:
+                compact(self.root, self.repo_id)
+        elif self.layout is not None:
+            self.layout.abort()
         shutil.rmtree(self.work, ignore_errors=True)
 
 
