@@ -5,8 +5,9 @@ collection is reproducible and `--resume` continues exactly where a stopped run 
 non-finite values are dropped (counted, warned) and the next attempt takes their place.
 
 With `--workers N`, worker k runs attempts j = k, k + N, ... into its own shard (an interrupt-safe
-dataset of its own); the shards are merged with LeRobot's `aggregate_datasets` at the end, or after a
-Ctrl-C, or by the next `--resume` after a kill.
+dataset of its own, compacted into large files as it is written); the shards are merged with LeRobot's
+`aggregate_datasets` at the end, or after a Ctrl-C, or by the next `--resume` after a kill. Merging a few
+large files keeps LeRobot's append (which re-reads its growing output for every input file) linear.
 """
 
 from __future__ import annotations
@@ -70,7 +71,7 @@ def shards_dir(root: Path) -> Path:
     return root.parent / f".{root.name}.ilkit-shards"
 
 
-def _writer(root: Path, req: CollectRequest, compact: bool = True):
+def _writer(root: Path, req: CollectRequest):
     from ilkit.datasets.writer import EpisodeWriter
 
     sim = simulator(req.scenarios)
@@ -79,7 +80,7 @@ def _writer(root: Path, req: CollectRequest, compact: bool = True):
             "scenarios": {s: sim.scenario_config(s, req.config) for s in req.scenarios},
             "expert": {"name": expert.name, "version": expert.version}, "images": req.images}
     return EpisodeWriter(root, req.repo_id, sim.features(images=req.images), sim.FPS, sim.ROBOT_TYPE,
-                         use_videos=req.images, collection_meta=meta, compact_as_written=compact)
+                         use_videos=req.images, collection_meta=meta)
 
 
 def _next_attempt(root: Path) -> int:
@@ -89,8 +90,7 @@ def _next_attempt(root: Path) -> int:
     return max((e["attempt"] for e in log), default=-1) + 1
 
 
-def _run_worker(req: CollectRequest, root: Path, quota: int, first: int, stride: int, queue,
-                compact: bool = True) -> None:
+def _run_worker(req: CollectRequest, root: Path, quota: int, first: int, stride: int, queue) -> None:
     """Collect `quota` more episodes into `root`, from attempt `first`, every `stride` attempts.
 
     A single worker commits through a writer process on a spare core; parallel workers, which already
@@ -102,15 +102,15 @@ def _run_worker(req: CollectRequest, root: Path, quota: int, first: int, stride:
     from ilkit.datasets.writer import InlineWriter, ProcessWriter
 
     if req.workers == 1 and (os.cpu_count() or 1) > 1:
-        writer = ProcessWriter(partial(_writer, root, req, compact), on_commit=queue.put)
+        writer = ProcessWriter(partial(_writer, root, req), on_commit=queue.put)
     else:
-        writer = InlineWriter(_writer(root, req, compact), on_commit=queue.put)
+        writer = InlineWriter(_writer(root, req), on_commit=queue.put)
     try:
         _drive(req, writer, quota, first, stride, queue)
     except BaseException:
         writer.abort()
         raise
-    writer.close(compact_files=compact)
+    writer.close()
 
 
 def student_driver(policy, env, task: str):
@@ -224,7 +224,7 @@ def _parallel_worker(req: CollectRequest, shard: Path, quota: int, first: int, s
     from ilkit.datasets.writer import die_with_parent
 
     die_with_parent()
-    _run_worker(req, shard, quota, first, stride, queue, compact=False)
+    _run_worker(req, shard, quota, first, stride, queue)
 
 
 def _collect_parallel(req: CollectRequest, root: Path, todo: int, first: int, report: CollectReport, bar) -> None:
