@@ -1,4 +1,4 @@
-"""Collection throughput, all measured in one run on the same scenario and seeds.
+"""Collection throughput against raw stepping of the same episodes, measured in one run.
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/collect.py --env highway --episodes 8 --duration 20
 
@@ -19,9 +19,10 @@ N = --episodes. Rows:
   the dataset). The collector registers episode k's commit when it hands over a later episode, so this
   window holds the simulation of episodes 6 to 2N and the last commit; the row counts those episodes' frames.
 
-Every row runs twice, the two runs interleaved, and keeps the faster (this machine is shared and noisy).
-The in-process stages time each of the 2N episodes; a row's raw reference is the raw stage on the same
-episodes, so each ratio compares the same seeds.
+This machine is shared, and its speed drifts by tens of percent within minutes, so every ratio compares
+things measured close together: the in-process stages run episode by episode, interleaved; each collection
+runs between two raw passes over the same 2N episodes, and its reference is their mean on its episodes. The
+collections run `--repeats` times (default 2) and each repetition is reported.
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ def main() -> None:
     ap.add_argument("--env", default="highway")
     ap.add_argument("--episodes", type=int, default=8)
     ap.add_argument("--duration", type=float, default=20.0)
+    ap.add_argument("--repeats", type=int, default=2)
     args = ap.parse_args()
     if args.episodes < 4:
         ap.error("--episodes must be at least 4 (the committed window starts at the 4th commit)")
@@ -67,18 +69,14 @@ def main() -> None:
     collects = {"collect, no images": dict(images=False), "collect, no images, twice the episodes":
                 dict(images=False, episodes=2 * n), "collect, images": dict(images=True),
                 "collect, no images, 2 workers": dict(images=False, workers=2)}
-    best: dict[str, tuple[float, list[float]]] = {}  # collect row -> (seconds, commit times) of its faster run
 
-    def run_collect(name: str, episodes: int = n, **kw) -> Path:
-        root = tmp / f"{name.replace(' ', '_').replace(',', '')}-{len(best)}-{time.monotonic_ns()}"
+    def run_collect(name: str, episodes: int = n, **kw) -> tuple[float, list[float], Path]:
+        root = tmp / f"{name.replace(' ', '_').replace(',', '')}-{time.monotonic_ns()}"
         t0 = time.perf_counter()
         report = collect(CollectRequest([args.env], episodes, root, f"local/{root.name}", config=cfg, **kw))
-        t = time.perf_counter() - t0
-        if name not in best or t < best[name][0]:
-            best[name] = (t, report.commits)
-        return root
+        return time.perf_counter() - t0, report.commits, root
 
-    root = run_collect("collect, no images, twice the episodes", **collects["collect, no images, twice the episodes"])
+    *_, root = run_collect("collect, no images, twice the episodes", **collects["collect, no images, twice the episodes"])
     log = read_episode_log(root)
     ds = LeRobotDataset(f"local/{root.name}", root=root)
     actions = np.asarray(ds.hf_dataset.with_format("numpy")["action"])
@@ -88,14 +86,6 @@ def main() -> None:
 
     env = DrivingEnv(args.env, images=False, config=cfg, deferred=True)
     eager_env = DrivingEnv(args.env, images=False, config=cfg)
-
-    def each(step_episode) -> list[float]:
-        times = []
-        for e, acts in zip(log, per_episode):
-            t0 = time.perf_counter()
-            step_episode(e["seed"], acts)
-            times.append(time.perf_counter() - t0)
-        return times
 
     def raw(seed: int, acts) -> None:
         env.sim.reset(seed=seed)
@@ -111,43 +101,57 @@ def main() -> None:
     stages = {"raw highway-env": raw, "+ scene records": records,
               "+ expert": lambda seed, _: run_episode(env, ex, seed),
               "+ expert, features in the loop": lambda seed, _: run_episode(eager_env, ex, seed)}
-    passes: dict[str, list[np.ndarray]] = {name: [] for name in stages}
-    for k in range(2):
-        for name, fn in stages.items():
-            passes[name].append(np.array(each(fn)))
-        for name, kw in collects.items():
-            if not (k == 0 and name == "collect, no images, twice the episodes"):
-                run_collect(name, **kw)
 
-    def stage_seconds(name: str, episodes: slice) -> float:
-        return min(float(p[episodes].sum()) for p in passes[name])
+    def timed(fn, e, acts) -> float:
+        t0 = time.perf_counter()
+        fn(e["seed"], acts)
+        return time.perf_counter() - t0
+
+    stage_s = {name: 0.0 for name in stages}
+    for e, acts in zip(log, per_episode):  # episode by episode, so drift hits every stage alike
+        for name, fn in stages.items():
+            stage_s[name] += timed(fn, e, acts)
+
+    def raw_pass() -> np.ndarray:
+        return np.array([timed(raw, e, acts) for e, acts in zip(log, per_episode)])
+
+    every, first, rest, window = slice(0, 2 * n), slice(0, n), slice(n, 2 * n), slice(5, 2 * n)
 
     def frames(episodes: slice) -> int:
         return int(lengths[episodes].sum())
 
-    def raw_fps(episodes: slice) -> float:
-        return frames(episodes) / stage_seconds("raw highway-env", episodes)
+    runs: dict[str, list[tuple[float, int, float]]] = {}  # row -> (seconds, frames, raw seconds) per repetition
+    before = raw_pass()
+    for _ in range(args.repeats):
+        measured = {}
+        for name, kw in collects.items():
+            t, commits, _ = run_collect(name, **kw)
+            after = raw_pass()
+            ref = (before + after) / 2
+            before = after
+            episodes = every if kw.get("episodes") == 2 * n else first
+            runs.setdefault(name, []).append((t, frames(episodes), float(ref[episodes].sum())))
+            measured[name] = (t, commits, ref)
+        t8, t16 = measured["collect, no images"][0], measured["collect, no images, twice the episodes"][0]
+        _, commits, ref = measured["collect, no images, twice the episodes"]
+        runs.setdefault("collect, no images, steady state", []).append((t16 - t8, frames(rest), float(ref[rest].sum())))
+        runs.setdefault("collect, no images, steady state, committed", []).append(
+            (commits[-1] - commits[3], frames(window), float(ref[window].sum())))
 
-    every, first, rest = slice(0, 2 * n), slice(0, n), slice(n, 2 * n)
-    rows = [(name, stage_seconds(name, every), frames(every), raw_fps(every)) for name in stages]
-    rows.append(("collect, no images", best["collect, no images"][0], frames(first), raw_fps(first)))
-    rows.append(("collect, no images, twice the episodes", best["collect, no images, twice the episodes"][0],
-                 frames(every), raw_fps(every)))
-    rows.append(("collect, no images, steady state", best["collect, no images, twice the episodes"][0]
-                 - best["collect, no images"][0], frames(rest), raw_fps(rest)))
-    commits = best["collect, no images, twice the episodes"][1]
-    window = slice(5, 2 * n)
-    rows.append(("collect, no images, steady state, committed", commits[-1] - commits[3], frames(window), raw_fps(window)))
-    for name in ("collect, images", "collect, no images, 2 workers"):
-        rows.append((name, best[name][0], frames(first), raw_fps(first)))
-
-    print(f"\n{args.env}: {n} and {2 * n} episodes of <= {args.duration:.0f} s, {os.cpu_count()} cores\n")
-    print("| stage | frames | seconds | frames/s | × raw (same episodes) |")
+    print(f"\n{args.env}: {n} and {2 * n} episodes of <= {args.duration:.0f} s, {os.cpu_count()} cores, "
+          f"{args.repeats} repetitions of the collections\n")
+    print("| stage | frames | seconds | frames/s | × raw (same episodes, measured alongside) |")
     print("|---|---|---|---|---|")
-    for name, t, f, ref in rows:
-        print(f"| {name} | {f} | {t:.1f} | {f / t:.1f} | {f / t / ref:.2f} |")
-    two = best["collect, no images"][0] / best["collect, no images, 2 workers"][0]
-    print(f"\n2-worker speed-up over 1 worker (no images, {n} episodes): {two:.2f}×")
+    for name, t in stage_s.items():
+        print(f"| {name} | {frames(every)} | {t:.1f} | {frames(every) / t:.1f} | {stage_s['raw highway-env'] / t:.2f} |")
+    order = ["collect, no images", "collect, no images, twice the episodes", "collect, no images, steady state",
+             "collect, no images, steady state, committed", "collect, images", "collect, no images, 2 workers"]
+    for name in order:
+        rs = runs[name]
+        print(f"| {name} | {rs[0][1]} | {' / '.join(f'{t:.1f}' for t, _, _ in rs)} | "
+              f"{' / '.join(f'{f / t:.1f}' for t, f, _ in rs)} | {' / '.join(f'{r / t:.2f}' for t, _, r in rs)} |")
+    two = [a[0] / b[0] for a, b in zip(runs["collect, no images"], runs["collect, no images, 2 workers"])]
+    print(f"\n2-worker speed-up over 1 worker (no images, {n} episodes): {' / '.join(f'{x:.2f}' for x in two)}×")
     shutil.rmtree(tmp, ignore_errors=True)
 
 

@@ -12,9 +12,10 @@ two folders:
   `meta/tasks.parquet`, ilkit's episode log), swapped in with one atomic `renameat2(RENAME_EXCHANGE)`.
 
 So at any instant, even under SIGKILL, the dataset folder is a finalized LeRobot dataset holding every
-completed episode. `close()` finalizes the work folder and compacts the per-episode files into LeRobot's
-usual large files with `aggregate_datasets`. A stale work folder left by a kill is discarded on the next
-open, and the writer resumes from the dataset folder.
+completed episode. While it commits, the writer also appends each episode to a compacted copy in LeRobot's
+usual large files (`Relayout`); `close()` finalizes the work folder and swaps that copy in. A stale work or
+compaction folder left by a kill is discarded on the next open, and the writer resumes from the dataset
+folder.
 """
 
 from __future__ import annotations
