@@ -32,13 +32,15 @@ def lerobots_own_stats():
     from ilkit.datasets import lerobot_speedups
 
     lerobot_speedups.apply()
-    RunningQuantileStats._update_histograms = lerobot_speedups.ORIGINALS["update_histograms"]
-    RunningQuantileStats._compute_quantiles = lerobot_speedups.ORIGINALS["compute_quantiles"]
+    names = ("update_histograms", "compute_quantiles", "adjust_histograms")
+    ours = {name: getattr(RunningQuantileStats, f"_{name}") for name in names}
+    for name in names:
+        setattr(RunningQuantileStats, f"_{name}", lerobot_speedups.ORIGINALS[name])
     try:
         yield
     finally:
-        RunningQuantileStats._update_histograms = lerobot_speedups.exact_histograms
-        RunningQuantileStats._compute_quantiles = lerobot_speedups.exact_quantiles
+        for name in names:
+            setattr(RunningQuantileStats, f"_{name}", ours[name])
 
 
 def _assert_same(ours: dict, theirs: dict, what: str) -> None:
@@ -77,14 +79,16 @@ def test_vectorised_stats_on_ties_edges_and_constant_columns():
     _assert_same(ours, theirs, "synthetic")
 
 
-def test_vectorised_stats_over_several_updates_that_widen_the_range():
-    """LeRobot's streaming video stats update one tracker batch by batch, re-binning as the range widens."""
+@pytest.mark.parametrize("scales", [(1.0, 3.0, 0.5), (3.0, 0.5, 0.2)], ids=["widening", "within-range"])
+def test_vectorised_stats_over_several_updates(scales):
+    """LeRobot's streaming video stats update one tracker batch by batch, re-binning as the range widens;
+    ilkit keeps the first batch as bin indices until a second one comes."""
     from lerobot.datasets.compute_stats import RunningQuantileStats
 
     from ilkit.datasets import lerobot_speedups
 
     rng = np.random.default_rng(1)
-    batches = [rng.normal(scale=s, size=(64, 3)).astype(np.float32) for s in (1.0, 3.0, 0.5)]
+    batches = [rng.normal(scale=s, size=(64, 3)).astype(np.float32) for s in scales]
 
     def run() -> dict:
         stats = RunningQuantileStats()
