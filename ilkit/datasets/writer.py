@@ -140,7 +140,7 @@ def _data_path(root: Path, where: tuple[int, int]) -> Path:
     return root / DEFAULT_DATA_PATH.format(chunk_index=where[0], file_index=where[1])
 
 
-def episode_rows(src: Path, meta_file: Path | None = None):
+def episode_rows(src: Path, meta_file: Path | None = None) -> list[tuple[Any, float]]:
     """(one-row episode-metadata table, its share of the metadata file in MB) for each episode of `src` in
     order, or only for those in `meta_file`."""
     import pyarrow.parquet as pq
@@ -148,8 +148,7 @@ def episode_rows(src: Path, meta_file: Path | None = None):
     files = [meta_file] if meta_file else sorted((src / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
     tables = [(pq.read_table(p), p.stat().st_size / 1e6) for p in files]
     rows = [(t.slice(i, 1), mb / t.num_rows) for t, mb in tables for i in range(t.num_rows)]
-    rows.sort(key=lambda r: r[0]["episode_index"][0].as_py())
-    yield from rows
+    return sorted(rows, key=lambda r: r[0]["episode_index"][0].as_py())
 
 
 class Relayout:
@@ -310,7 +309,7 @@ class EpisodeWriter:
         self.added = 0
         self.layout = None  # the compacted dataset, built as episodes are committed (`close` swaps it in)
         if compact_as_written:
-            self.layout = Relayout(self.root.parent / f".{self.root.name}.ilkit-compact", self.ds.meta.info["chunks_size"])
+            self.layout = Relayout(self.root.parent / f".{self.root.name}.ilkit-compact", self.ds.meta.chunks_size)
             for episode, meta_mb in episode_rows(self.work):
                 self.layout.add(self.work, episode, meta_mb)
 
