@@ -221,10 +221,11 @@ def collect(req: CollectRequest) -> CollectReport:
 
 
 def _parallel_worker(req: CollectRequest, shard: Path, quota: int, first: int, stride: int, queue) -> None:
-    from ilkit.datasets.writer import die_with_parent
+    from ilkit.datasets.writer import die_with_parent, exit_now
 
     die_with_parent()
     _run_worker(req, shard, quota, first, stride, queue)
+    exit_now(queue)
 
 
 def _collect_parallel(req: CollectRequest, root: Path, todo: int, first: int, report: CollectReport, bar) -> None:

@@ -27,6 +27,7 @@ import os
 import queue
 import shutil
 import signal
+import sys
 import traceback
 from collections.abc import Callable
 from pathlib import Path
@@ -399,7 +400,18 @@ def _serve(factory: Callable[[], EpisodeWriter], inbox, outbox) -> None:
             return
         outbox.put((cmd, None))
         if cmd in ("close", "abort"):
-            return
+            exit_now(outbox)
+
+
+def exit_now(*queues) -> None:
+    """End a finished collection process without the interpreter's teardown, which takes ~1.7 s once torch
+    is loaded; its files are all closed by then. The queues' pending messages are sent first."""
+    for q in queues:
+        q.close()
+        q.join_thread()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 class ProcessWriter:
