@@ -161,13 +161,22 @@ VEHICLE_COLUMNS = ("x", "y", "heading", "vx", "vy", "length", "width")  # rows o
 
 
 def scene_vehicles(vehicles, ego) -> tuple[np.ndarray, np.ndarray]:
-    """Identity keys (n,) and VEHICLE_COLUMNS rows (n, 7, float64) of every vehicle but the ego."""
+    """Identity keys (n,) and VEHICLE_COLUMNS rows (n, 7, float64) of every highway-env vehicle but the ego.
+
+    The velocity is highway-env's own `Vehicle.velocity`, speed times (cos, sin) of the heading, computed for
+    all vehicles at once (numpy's array and scalar cos/sin agree bit for bit here)."""
     others = [v for v in vehicles if v is not ego]
     keys = np.array([id(v) for v in others], dtype=np.int64)
     rows = np.empty((len(others), len(VEHICLE_COLUMNS)))
-    for i, v in enumerate(others):
-        vel = v.velocity
-        rows[i] = (v.position[0], v.position[1], v.heading, vel[0], vel[1], v.LENGTH, v.WIDTH)
+    if others:
+        heading = np.array([v.heading for v in others], dtype=np.float64)
+        speed = np.array([v.speed for v in others], dtype=np.float64)
+        rows[:, :2] = [v.position for v in others]
+        rows[:, 2] = heading
+        rows[:, 3] = speed * np.cos(heading)
+        rows[:, 4] = speed * np.sin(heading)
+        rows[:, 5] = [v.LENGTH for v in others]
+        rows[:, 6] = [v.WIDTH for v in others]
     return keys, rows
 
 

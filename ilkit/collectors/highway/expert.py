@@ -170,6 +170,9 @@ class _Lanes:
 
     def along(self, segs: list[tuple[LaneIndex, float]], u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Positions and headings at path arc lengths u over the traced lanes."""
+        if len(segs) == 1:
+            index, off = segs[0]
+            return self.sample(index, u - off)
         xy, psi = np.empty((len(u), 2)), np.empty(len(u))
         starts = np.array([off for _, off in segs])
         which = np.clip(np.searchsorted(starts, u, side="right") - 1, 0, len(segs) - 1)
@@ -311,9 +314,9 @@ class Expert:
         v = max(ego.speed, 1.0)
         d = ego.position - xy[0]
         lat_err = -np.sin(psi[0]) * d[0] + np.cos(psi[0]) * d[1]
-        target = float(np.clip(-KP_LATERAL * lat_err, -self.params.lat_speed, self.params.lat_speed))
+        target = float(min(max(-KP_LATERAL * lat_err, -self.params.lat_speed), self.params.lat_speed))
         step = self.params.lat_rate * self.dt
-        self.lat_cmd = float(np.clip(target, self.lat_cmd - step, self.lat_cmd + step))
+        self.lat_cmd = float(min(max(target, self.lat_cmd - step), self.lat_cmd + step))
         k = min(int(round(v * 0.1 / PATH_STEP)), len(psi) - 4)
         heading_ref = psi[k] + np.arcsin(np.clip(self.lat_cmd / v, -1, 1))
         feedforward = v * (psi[k + 3] - psi[k]) / (3 * PATH_STEP)
@@ -346,15 +349,20 @@ class Expert:
             return []
         d_all = np.array([o.position for o in others])[:, None, :] - xy[None]
         nearest = np.argmin(np.einsum("nij,nij->ni", d_all, d_all), axis=1)
+        d = d_all[np.arange(len(others)), nearest]  # (n, 2) from each vehicle's nearest path sample
+        c, sn = np.cos(psi[nearest]), np.sin(psi[nearest])
+        lat = -sn * d[:, 0] + c * d[:, 1]
+        width = np.array([o.WIDTH for o in others])
+        heading = np.array([o.heading for o in others], dtype=np.float64)
+        keep = ((nearest != len(s) - 1) & (np.abs(lat) <= (ego.WIDTH + width) / 2 + 0.3)
+                & (np.abs(_wrap(heading - psi[nearest])) <= np.pi / 3))
+        gap = s[nearest] + c * d[:, 0] + sn * d[:, 1]
         out = []
-        for o, k, d in zip(others, nearest.tolist(), d_all):
-            if k == len(s) - 1 or (k == 0 and np.dot(d[0], [np.cos(psi[0]), np.sin(psi[0])]) < 0):
+        for i in np.flatnonzero(keep).tolist():
+            o = others[i]
+            if nearest[i] == 0 and np.dot(d_all[i, 0], [np.cos(psi[0]), np.sin(psi[0])]) < 0:
                 continue
-            lat = -np.sin(psi[k]) * d[k, 0] + np.cos(psi[k]) * d[k, 1]
-            if abs(lat) > (ego.WIDTH + o.WIDTH) / 2 + 0.3 or abs(_wrap(o.heading - psi[k])) > np.pi / 3:
-                continue
-            gap = s[k] + np.cos(psi[k]) * d[k, 0] + np.sin(psi[k]) * d[k, 1] - (ego.LENGTH + o.LENGTH) / 2
-            out.append((float(gap), o))
+            out.append((float(gap[i] - (ego.LENGTH + o.LENGTH) / 2), o))
         return sorted(out, key=lambda g: g[0])
 
     def _is_follower(self, ego, o) -> bool:
@@ -614,8 +622,10 @@ class Expert:
         self.lane_change_timer = max(self.lane_change_timer - self.dt, 0.0)
         length = max(50.0, ego.speed * HORIZON + 30.0)
         radius = length + 20.0
-        others = [o for o in list(sim.road.vehicles) + list(sim.road.objects)
-                  if o is not ego and np.linalg.norm(o.position - ego.position) < radius]
+        others = [o for o in list(sim.road.vehicles) + list(sim.road.objects) if o is not ego]
+        if others:
+            d = np.array([o.position for o in others]) - ego.position
+            others = [o for o, near in zip(others, np.hypot(d[:, 0], d[:, 1]) < radius) if near]
         segs, s, xy, psi = self._path(self.lane, ego, length)
         v_des = self._desired_speed(ego, s, psi)
         if self.params.lane_changes:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -66,17 +65,14 @@ def _agent_tracks(values: list[Any], times: np.ndarray) -> list[dict[str, np.nda
 
 def agent_features(values: list[Any], times: np.ndarray, states: np.ndarray) -> list[dict[str, np.ndarray]]:
     """observation.agents/_mask/_id per frame with the collectors' tracker (nearest 32 within 50 m, history 5)."""
-    from ilkit.collectors.highway.context import AgentTracker, scene_vehicles
+    from ilkit.collectors.highway.context import AgentTracker
 
-    tracker, objects, out = AgentTracker(), {}, []
+    tracker, keys, out = AgentTracker(), {}, []
     for frame, state in zip(_agent_tracks(values, times), states):
-        vehicles = []
-        for aid, v in frame.items():
-            obj = objects.setdefault(aid, SimpleNamespace())  # kept alive all episode: id(obj) is its identity
-            obj.position, obj.heading, obj.velocity = v[:2], float(_wrap(v[2])), v[3:5]
-            obj.LENGTH, obj.WIDTH = float(v[5]), float(v[6])
-            vehicles.append(obj)
-        tracker.update(*scene_vehicles(vehicles, None))
+        ids = np.array([keys.setdefault(aid, len(keys)) for aid in frame], dtype=np.int64)
+        rows = np.array([v for v in frame.values()], dtype=np.float64).reshape(-1, 7)
+        rows[:, 2] = _wrap(rows[:, 2])
+        tracker.update(ids, rows)
         out.append(tracker.nearest(state[:2]))
     return out
 
