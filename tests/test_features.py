@@ -91,3 +91,18 @@ def test_cli_scenario_list_matches_the_registry():
     declared = {name: simulator(name).SCENARIOS for name in SCENARIO_NAMES}
     assert all(name in scenarios for name, scenarios in declared.items())
     assert sorted({s for scenarios in declared.values() for s in scenarios}) == sorted(SCENARIO_SIMULATORS)
+
+
+def test_scene_records_are_highway_envs_own_vehicle_states():
+    env = DrivingEnv("highway", images=False, deferred=True)
+    env.reset(seed=2)
+    for _ in range(15):
+        obs, *_ = env.step(np.array([0.5, 0.01], np.float32))
+    ego = env.sim.vehicle
+    others = [v for v in env.sim.road.vehicles if v is not ego]
+    expected = np.array([(*v.position, v.heading, *v.velocity, v.LENGTH, v.WIDTH) for v in others])
+    assert obs["scene.keys"].tolist() == [id(v) for v in others]
+    rows = obs["scene.vehicles"]
+    assert rows.shape == (len(others), len(ctx.VEHICLE_COLUMNS)) and rows.dtype == np.float64
+    np.testing.assert_array_equal(rows[:, [0, 1, 2, 5, 6]], expected[:, [0, 1, 2, 5, 6]])
+    np.testing.assert_array_max_ulp(rows[:, 3:5], expected[:, 3:5], maxulp=2)  # libm's cos/sin, array vs scalar
