@@ -11,6 +11,7 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+from highway_env.road.lane import StraightLane
 
 N_AGENTS = 32  # nearest other agents kept per frame
 AGENT_HISTORY = 5  # frames per agent: index 0 = now, k = k frames back
@@ -50,8 +51,12 @@ class MapCache:
         self.lanes: list[_LaneSamples] = []
         for index, lane in network.lanes_dict().items():
             s = np.arange(0.0, lane.length + 1e-6, LANE_SPACING)
-            xy = np.array([lane.position(si, 0.0) for si in s])
-            width = np.array([lane.width_at(si) for si in s])
+            if type(lane) is StraightLane:  # its `position` and `width_at`, for all samples at once
+                xy = lane.start + s[:, None] * lane.direction + 0.0 * lane.direction_lateral
+                width = np.full(len(s), lane.width_at(0.0))
+            else:
+                xy = np.array([lane.position(si, 0.0) for si in s])
+                width = np.array([lane.width_at(si) for si in s])
             if index[:2] == goal.edge:
                 goal_dist = goal.s - s
             elif index[1] in node_dist:
@@ -63,6 +68,8 @@ class MapCache:
         self.all_xy = np.concatenate([ls.xy for ls in self.lanes])
         self._offsets = np.cumsum([0] + [len(ls.s) for ls in self.lanes])
         self.route_xy = self._route_polyline()
+        self._lane_index = _PointIndex(self.all_xy)
+        self._route_index = _PointIndex(self.route_xy)
 
     def _distances_to_goal(self, goal) -> dict[str, float]:
         """Dijkstra backwards over the lane graph: metres from each node to the goal point."""
@@ -88,7 +95,9 @@ class MapCache:
 
     def polylines_near(self, center: np.ndarray) -> dict[str, np.ndarray]:
         """The N_LANES nearest polylines: runs of up to LANE_POINTS samples within LANE_RADIUS."""
-        dist = np.linalg.norm(self.all_xy - center, axis=1)
+        dist = np.full(len(self.all_xy), np.inf)
+        box = self._lane_index.within_box(center, LANE_RADIUS)
+        dist[box] = np.linalg.norm(self.all_xy[box] - center, axis=1)
         near = dist <= LANE_RADIUS
         chunks = []  # (min distance, lane, start, stop)
         for li in np.flatnonzero(np.logical_or.reduceat(near, self._offsets[:-1])):
@@ -148,13 +157,33 @@ class MapCache:
 
     def route_ahead(self, position: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """ROUTE_POINTS route samples from the one nearest the ego onward, with a validity mask."""
-        i = int(np.argmin(np.linalg.norm(self.route_xy - position, axis=1)))
+        box = self._route_index.within_box(position, LANE_RADIUS)
+        dist = np.linalg.norm(self.route_xy[box] - position, axis=1)
+        if len(box) and dist.min() <= LANE_RADIUS:  # then the nearest sample is in the box
+            i = int(box[np.argmin(dist)])
+        else:
+            i = int(np.argmin(np.linalg.norm(self.route_xy - position, axis=1)))
         pts = self.route_xy[i:i + ROUTE_POINTS]
         out = np.zeros((ROUTE_POINTS, 2), np.float32)
         mask = np.zeros(ROUTE_POINTS, np.float32)
         out[:len(pts)] = pts
         mask[:len(pts)] = 1.0
         return out, mask
+
+
+class _PointIndex:
+    """Points sorted by x, to find those near a centre without measuring the distance to all of them."""
+
+    def __init__(self, xy: np.ndarray) -> None:
+        self.xy = xy
+        self.order = np.argsort(xy[:, 0], kind="stable")
+        self.x = xy[self.order, 0]
+
+    def within_box(self, center: np.ndarray, half: float) -> np.ndarray:
+        """Indices, ascending, of a superset of the points within `half` of `center` (a 1 m wider box)."""
+        lo, hi = np.searchsorted(self.x, [center[0] - half - 1.0, center[0] + half + 1.0])
+        idx = self.order[lo:hi]
+        return np.sort(idx[np.abs(self.xy[idx, 1] - center[1]) <= half + 1.0])
 
 
 VEHICLE_COLUMNS = ("x", "y", "heading", "vx", "vy", "length", "width")  # rows of `scene_vehicles`
