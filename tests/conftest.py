@@ -1,12 +1,16 @@
-"""Shared test set-up: offline hub, private caches, quiet encoders, and small collected datasets."""
+"""Shared test set-up: offline hub, private caches and temp folder (removed when the session ends), quiet
+encoders, and small collected datasets."""
 
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
 _CACHE = Path(tempfile.mkdtemp(prefix="ilkit-test-cache-"))
+(_CACHE / "tmp").mkdir()
+os.environ["TMPDIR"] = tempfile.tempdir = str(_CACHE / "tmp")  # pytest's tmp_path and subprocesses too
 os.environ["HF_HUB_OFFLINE"] = "1"
 os.environ["HF_DATASETS_CACHE"] = str(_CACHE / "datasets")
 os.environ["HF_LEROBOT_HOME"] = str(_CACHE / "lerobot")
@@ -14,6 +18,11 @@ os.environ.setdefault("SVT_LOG", "1")
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
 import pytest  # noqa: E402
+
+
+def pytest_sessionfinish(session, exitstatus) -> None:
+    shutil.rmtree(_CACHE, ignore_errors=True)
+
 
 SHORT = {"duration": 4}  # s: keeps test episodes at <= 40 frames
 

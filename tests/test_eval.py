@@ -9,6 +9,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -251,6 +252,14 @@ def test_eval_of_a_trained_checkpoint(bc_checkpoint, tmp_path, capsys):
     data = json.loads((tmp_path / "o" / "metrics.json").read_text())
     assert list(data["methods"]) == ["bc"] and data["methods"]["bc"]["runs"][0]["timing"]["steps"] > 0
     capsys.readouterr()
+
+
+def test_loading_a_checkpoint_leaves_no_temp_files(bc_checkpoint):
+    from ilkit.eval.policies import load_policy
+
+    before = set(Path(tempfile.gettempdir()).iterdir())
+    assert load_policy(bc_checkpoint).name == "bc"
+    assert set(Path(tempfile.gettempdir()).iterdir()) == before
 
 
 def test_corrupt_checkpoints(bc_checkpoint, tmp_path, capsys):

@@ -13,9 +13,11 @@ from __future__ import annotations
 import importlib
 import json
 import pkgutil
+import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
@@ -129,6 +131,18 @@ def _check_files(ckpt: Path) -> str:
     return policy_type
 
 
+@contextmanager
+def _scratch_tempdir() -> Iterator[None]:
+    """Point `tempfile` at a folder removed on exit: LeRobot's `PreTrainedConfig.from_pretrained` leaves a
+    copy of the config as a temp JSON file on every load."""
+    with tempfile.TemporaryDirectory(prefix="ilkit-load-") as scratch:
+        previous, tempfile.tempdir = tempfile.tempdir, scratch
+        try:
+            yield
+        finally:
+            tempfile.tempdir = previous
+
+
 def load_policy(path: Path, device: str = "cpu", name: str | None = None) -> EvalPolicy:
     """Load a LeRobot checkpoint (weights strictly matched) with its saved pre/post processors."""
     ckpt = resolve_checkpoint(path)
@@ -142,7 +156,8 @@ def load_policy(path: Path, device: str = "cpu", name: str | None = None) -> Eva
         raise CheckpointError(f"checkpoint {ckpt}: policy type {policy_type!r} is not registered; "
                               f"known types: {', '.join(known)}")
     try:
-        cfg = PreTrainedConfig.from_pretrained(ckpt)
+        with _scratch_tempdir():
+            cfg = PreTrainedConfig.from_pretrained(ckpt)
         cfg.device = device
         policy = get_policy_class(policy_type).from_pretrained(ckpt, config=cfg, strict=True)
         pre, post = make_pre_post_processors(cfg, pretrained_path=str(ckpt),
