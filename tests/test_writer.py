@@ -198,3 +198,30 @@ def test_a_resumed_collection_compacted_as_written_is_lerobots_aggregation(tmp_p
     assert not list(tmp_path.glob(".*ilkit-*")), "work or compaction folders left behind"
     aggregate_datasets(["local/src"], "local/src", roots=[tmp_path / "per-episode"], aggr_root=tmp_path / "theirs")
     _assert_same_dataset(tmp_path / "ours", tmp_path / "theirs", "local/src", 3)
+
+
+def test_linear_features_init_builds_datasets_own_features(merge_dataset):
+    import pyarrow.parquet as pq
+    from datasets import Image, List, Value
+    from datasets.features.features import Features
+
+    from ilkit.datasets import lerobot_speedups
+
+    lerobot_speedups.apply()
+    theirs_init = lerobot_speedups.ORIGINALS["features_init"]
+    assert Features.__init__ is lerobot_speedups.linear_features_init
+    root, _ = merge_dataset
+    episode_meta = pq.read_schema(next((root / "meta" / "episodes").rglob("*.parquet")))
+    wide = dict(Features.from_arrow_schema(episode_meta))
+    odd = {"old_list": [Value("float32")], "nested": {"img": Image(), "v": [[Value("int64")]]},
+           "frames": List(Image()), "plain": Value("string")}
+    for columns in (wide, odd, {}):
+        ours, theirs = Features.__new__(Features), Features.__new__(Features)
+        lerobot_speedups.linear_features_init(ours, columns)
+        theirs_init(theirs, columns)
+        assert list(ours.items()) == list(theirs.items())
+        assert ours._column_requires_decoding == theirs._column_requires_decoding
+    assert len(wide) > 200
+    converted = Features(odd)
+    assert converted["old_list"] == List(Value("float32")) and converted["nested"]["v"] == List(List(Value("int64")))
+    assert converted._column_requires_decoding == {"old_list": False, "nested": True, "frames": True, "plain": False}

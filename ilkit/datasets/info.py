@@ -31,6 +31,9 @@ def load_metadata(root: Path, repo_id: str):
         raise DatasetError(f"corrupt dataset at {root}: meta/info.json is unreadable ({e})") from None
     from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
 
+    from ilkit.datasets import lerobot_speedups
+
+    lerobot_speedups.apply()
     try:
         return LeRobotDatasetMetadata(repo_id, root=root)
     except Exception as e:  # noqa: BLE001 - any failure here means an unreadable dataset

@@ -1,4 +1,5 @@
-"""Exact speed-ups of LeRobot 0.6's `save_episode`, which ilkit's writer applies (docs/PERFORMANCE.md).
+"""Exact speed-ups of LeRobot 0.6's dataset code, which ilkit applies wherever it writes, merges or opens
+a dataset (docs/PERFORMANCE.md).
 
 A driving frame holds ~4,800 floats, and LeRobot's per-episode work loops over them in Python:
 - `RunningQuantileStats` builds one 5,000-bin histogram per dimension (`np.histogram`, one call each) and
@@ -7,11 +8,16 @@ A driving frame holds ~4,800 floats, and LeRobot's per-episode work loops over t
   dimension. Per-episode statistics update each tracker once, so the first batch stays as bin indices and
   its quantiles come from the sorted indices, with no dense histograms; a second update (LeRobot's
   streaming video statistics) adds it to the dense histograms first;
-- `embed_images` runs a row-by-row `datasets.map` on every episode, even when no column holds images.
+- `embed_images` runs a row-by-row `datasets.map` on every episode, even when no column holds images;
+- Hugging Face `datasets.Features.__init__` re-derives its per-column decoding table after converting each
+  column, so building one is quadratic in the column count: ~107 ms for the 279 columns of a driving
+  dataset's episode metadata, built dozens of times per commit and per merge. `linear_features_init`
+  converts every column, then derives the table once (~2 ms).
 
-All give LeRobot's own results (`tests/test_writer.py` compares them with LeRobot's code on a real
-episode, on edge cases and over several updates): statistics bit for bit, and the same parquet table. The
-one difference: the table's schema metadata lacks the cache fingerprint that `datasets.map` adds.
+All give the libraries' own results (`tests/test_writer.py` compares them with the original code on a real
+episode, on edge cases and over several updates): statistics bit for bit, the same parquet table and the
+same `Features`. The one difference: the table's schema metadata lacks the cache fingerprint that
+`datasets.map` adds.
 """
 
 from __future__ import annotations
@@ -128,11 +134,30 @@ def skip_identity_embedding(embed):
     return embed_images
 
 
+def linear_features_init(*args, **kwargs) -> None:
+    """`datasets.Features.__init__` with the same result (old-style `[feature]` lists become `List`, then
+    the decoding table of every column), deriving the table once instead of once per column."""
+    from datasets.features.features import List, _visit, require_decoding
+
+    if not args:
+        raise TypeError("descriptor '__init__' of 'Features' object needs an argument")
+    self, *args = args
+    dict.__init__(self, *args, **kwargs)
+
+    def check_old_list(feature):
+        return List(_visit(feature[0], check_old_list)) if isinstance(feature, list) else feature
+
+    for column, feature in self.items():
+        dict.__setitem__(self, column, _visit(feature, check_old_list))
+    self._column_requires_decoding = {column: require_decoding(f) for column, f in self.items()}
+
+
 ORIGINALS: dict[str, object] = {}  # LeRobot's own functions, kept for the equivalence tests
 
 
 def apply() -> None:
-    """Install the speed-ups into LeRobot (idempotent)."""
+    """Install the speed-ups into LeRobot and `datasets` (idempotent)."""
+    from datasets.features.features import Features
     from lerobot.datasets import dataset_writer
     from lerobot.datasets.compute_stats import RunningQuantileStats
 
@@ -141,8 +166,9 @@ def apply() -> None:
     ORIGINALS.update(update_histograms=RunningQuantileStats._update_histograms,
                      compute_quantiles=RunningQuantileStats._compute_quantiles,
                      adjust_histograms=RunningQuantileStats._adjust_histograms,
-                     embed_images=dataset_writer.embed_images)
+                     embed_images=dataset_writer.embed_images, features_init=Features.__init__)
     RunningQuantileStats._update_histograms = exact_histograms
     RunningQuantileStats._compute_quantiles = exact_quantiles
     RunningQuantileStats._adjust_histograms = flushing_adjust(RunningQuantileStats._adjust_histograms)
     dataset_writer.embed_images = skip_identity_embedding(dataset_writer.embed_images)
+    Features.__init__ = linear_features_init

@@ -273,6 +273,7 @@ def compact(root: Path, repo_id: str, sources: list[Path] | None = None) -> None
     else:
         from lerobot.datasets.aggregate import aggregate_datasets
 
+        lerobot_speedups.apply()
         aggregate_datasets([repo_id] * len(sources), repo_id, roots=sources, aggr_root=out)
         _fix_episode_meta_locations(out)
     _install(out, root, sources)

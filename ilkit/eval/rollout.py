@@ -85,6 +85,9 @@ def dataset_scenes(root: Path, repo_id: str, episodes: int | None = None, scenar
 def _dataset_paths(root: Path, repo_id: str, episodes: list[int]) -> dict[int, np.ndarray]:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    from ilkit.datasets import lerobot_speedups
+
+    lerobot_speedups.apply()
     ds = LeRobotDataset(repo_id, root=root, episodes=episodes)
     cols = ds.hf_dataset.select_columns(["observation.state", "episode_index"]).with_format("numpy")[:]
     state, index = np.asarray(cols["observation.state"]), np.asarray(cols["episode_index"]).ravel()

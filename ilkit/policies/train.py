@@ -38,8 +38,10 @@ class TrainingWindows:
     def __init__(self, repo_id: str, root: Path, policy_cfg) -> None:
         from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
+        from ilkit.datasets import lerobot_speedups
         from ilkit.policies.features.windows import VectorWindows
 
+        lerobot_speedups.apply()
         self.meta = LeRobotDatasetMetadata(repo_id, root=root)
         delta_timestamps, keys = policy_cfg.vector_windows(self.meta.fps)
         self.windows = VectorWindows(repo_id, root, delta_timestamps, keys=keys)

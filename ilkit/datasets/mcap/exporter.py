@@ -103,8 +103,10 @@ def export_mcap(root: Path, repo_id: str, episode: int, output: Path) -> list[Pa
     from mcap_protobuf.schema import register_schema
 
     from ilkit.datasets.schema import LAYOUTS, unflatten
+    from ilkit.datasets import lerobot_speedups
     from ilkit.datasets.writer import read_episode_log
 
+    lerobot_speedups.apply()
     meta = LeRobotDatasetMetadata(repo_id, root=root)
     if not 0 <= episode < meta.total_episodes:
         raise ValueError(f"{root}: no episode {episode} (the dataset has {meta.total_episodes})")

@@ -16,6 +16,8 @@ import torch
 from lerobot.datasets.feature_utils import check_delta_timestamps, get_delta_indices
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+from ilkit.datasets import lerobot_speedups
+
 # Per-frame bookkeeping columns LeRobot adds to every sample; always returned.
 BOOKKEEPING = ("timestamp", "frame_index", "episode_index", "index", "task_index")
 _NUMERIC = {"float32", "float64", "int64", "int32", "int16", "int8", "uint8", "bool"}
@@ -40,6 +42,7 @@ class VectorWindows(torch.utils.data.Dataset):
         episodes: list[int] | None = None,
         tolerance_s: float = 1e-4,
     ) -> None:
+        lerobot_speedups.apply()
         lerobot = LeRobotDataset(repo_id, root=root, episodes=episodes, tolerance_s=tolerance_s)
         meta = lerobot.meta
         delta_timestamps = {k: list(v) for k, v in delta_timestamps.items()}
