@@ -42,13 +42,15 @@ def resolve_dataset(root: str | None, repo_id: str | None, default_name: str | N
 
 
 def dataset_arg(value: str) -> tuple[Path, str]:
-    """A dataset given as a folder or as a repo id under HF_LEROBOT_HOME."""
+    """A dataset given as a folder or as a repo id under HF_LEROBOT_HOME (or the worker shards it awaits)."""
+    from ilkit.datasets.writer import shards_dir
+
     path = Path(value).expanduser()
-    if path.exists():
+    if path.exists() or shards_dir(path.resolve()).exists():
         return resolve_dataset(str(path), None)
     if "/" in value and not value.startswith((".", "/")):
         root, repo_id = resolve_dataset(None, value)
-        if root.exists():
+        if root.exists() or shards_dir(root).exists():
             return root, repo_id
     fail(f"no dataset at {value!r} (not a folder, nor a repo id under HF_LEROBOT_HOME)")
 

@@ -131,6 +131,55 @@ def test_killed_collection_keeps_every_completed_episode_and_resumes(tmp_path, s
     assert not list(tmp_path.glob(".killed.ilkit-*")), "stale work folders left behind"
 
 
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT])
+def test_killed_parallel_collection_keeps_every_completed_episode_and_resumes(tmp_path, sig):
+    from ilkit.collectors.collect import shards_dir
+
+    root = tmp_path / "pkilled"
+    args = ["collect", "--env", "merge", "--episodes", "30", "--workers", "2", "--no-images", "--root", str(root),
+            "--set", "duration=3"]
+    shards = [shards_dir(root) / f"shard-{k}" for k in range(2)]
+    proc = subprocess.Popen(_cli(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    t0 = time.time()
+    while sum(len(read_episode_log(s)) for s in shards) < 3:
+        assert proc.poll() is None, proc.stderr.read().decode()[-3000:]
+        assert time.time() - t0 < 300, "collection too slow"
+        time.sleep(0.2)
+    proc.send_signal(sig)
+    proc.wait(timeout=120)
+    if sig == signal.SIGINT:  # the collector merges what its workers completed
+        assert proc.returncode == 130 and b"continue with --resume" in proc.stderr.read()
+        assert not shards_dir(root).exists()
+        kept = read_episode_log(root)
+        assert _load(root, f"local/{root.name}").num_episodes == len(kept) >= 3
+    else:  # every completed episode loads from its worker's shard until --resume merges them
+        assert not root.exists()
+        kept = []
+        for s in shards:
+            log = read_episode_log(s)
+            assert _load(s, f"local/{root.name}").num_episodes == len(log)
+            kept += log
+        assert len(kept) >= 3
+        err = _cli_fails("info", str(root))
+        assert "--resume" in err and "shards" in err
+
+    target = len(kept) + 2
+    done = subprocess.run(_cli(*args[:4], str(target), *args[5:], "--resume"), capture_output=True, timeout=300)
+    assert done.returncode == 0, done.stderr.decode()[-3000:]
+    log = read_episode_log(root)
+    assert _load(root, f"local/{root.name}").num_episodes == len(log) == target
+    attempts = [e["attempt"] for e in log]
+    assert len(set(attempts)) == target and {e["attempt"] for e in kept} <= set(attempts)
+    assert all(e["seed"] == e["attempt"] for e in log)
+    assert not shards_dir(root).exists()
+
+
+def _cli_fails(*args: str) -> str:
+    res = subprocess.run(_cli(*args), capture_output=True, text=True, timeout=120)
+    assert res.returncode != 0
+    return res.stderr
+
+
 def test_parallel_workers_merge_into_one_consistent_dataset(tmp_path):
     root = tmp_path / "par"
     report = collect(CollectRequest(["merge", "highway"], 4, root, "local/par", workers=2, images=False, config=SHORT))

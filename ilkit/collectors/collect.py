@@ -12,9 +12,11 @@ large files keeps LeRobot's append (which re-reads its growing output for every 
 
 from __future__ import annotations
 
+import importlib
 import multiprocessing as mp
 import os
 import shutil
+import threading
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -22,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from ilkit.collectors.simulators import simulator
+from ilkit.datasets.writer import shards_dir
 
 
 @dataclass
@@ -65,10 +68,6 @@ class CollectReport:
             lines.append(f"  {sc}: expert success {per.get('success', 0) / n:.1%} over {n} episodes "
                          + ", ".join(f"{k} {v}" for k, v in sorted(per.items())))
         return "\n".join(lines)
-
-
-def shards_dir(root: Path) -> Path:
-    return root.parent / f".{root.name}.ilkit-shards"
 
 
 def _writer(root: Path, req: CollectRequest):
@@ -178,10 +177,10 @@ def _record(msg, report: CollectReport, bar) -> None:
 
 def merge_shards(root: Path, repo_id: str) -> int:
     """Merge completed worker shards (after an existing dataset at `root`) into `root`. Returns episodes merged."""
-    from ilkit.datasets.writer import compact, read_episode_log
+    from ilkit.datasets.writer import compact, completed_shards, read_episode_log
 
     sdir = shards_dir(root)
-    shards = sorted(p for p in sdir.glob("shard-*") if (p / "meta" / "info.json").exists()) if sdir.exists() else []
+    shards = completed_shards(root)
     merged = sum(len(read_episode_log(s)) for s in shards)
     if merged:
         compact(root, repo_id, sources=([root] if root.exists() else []) + shards)
@@ -237,6 +236,9 @@ def _collect_parallel(req: CollectRequest, root: Path, todo: int, first: int, re
              for k in range(w) if quotas[k] > 0]
     for p in procs:
         p.start()
+    # The merge needs LeRobot, whose import (torch included) takes seconds; done while the workers run, it
+    # leaves the end of the collection. The main thread mostly waits on the queue meanwhile.
+    threading.Thread(target=importlib.import_module, args=("lerobot.datasets.aggregate",), daemon=True).start()
     received = 0
     try:
         while received < todo:

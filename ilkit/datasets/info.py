@@ -21,7 +21,7 @@ def load_metadata(root: Path, repo_id: str):
     """
     root = Path(root)
     if not root.is_dir():
-        raise DatasetError(f"no dataset folder at {root}")
+        raise DatasetError(f"no dataset folder at {root}{_unmerged_note(root)}")
     missing = [p for p in _REQUIRED if not (root / p).exists()]
     if missing:
         raise DatasetError(f"{root} is not a complete LeRobot dataset (missing {', '.join(missing)})")
@@ -38,6 +38,16 @@ def load_metadata(root: Path, repo_id: str):
         return LeRobotDatasetMetadata(repo_id, root=root)
     except Exception as e:  # noqa: BLE001 - any failure here means an unreadable dataset
         raise DatasetError(f"corrupt dataset at {root}: {type(e).__name__}: {e}") from None
+
+
+def _unmerged_note(root: Path) -> str:
+    from ilkit.datasets.writer import completed_shards, read_episode_log, shards_dir
+
+    episodes = sum(len(read_episode_log(s)) for s in completed_shards(root))
+    if not episodes:
+        return ""
+    return (f"; {episodes} completed episodes wait in the worker shards {shards_dir(root)} of an interrupted "
+            "`ilkit collect --workers N`: rerun it with --resume to merge them")
 
 
 def feature_detail(key: str, feature: dict[str, Any]) -> str:
@@ -89,4 +99,6 @@ def describe(root: Path, repo_id: str) -> str:
         n = sum(counts.values())
         rates = ", ".join(f"{k} {v / n:.0%}" for k, v in sorted(counts.items()))
         lines.append(f"scenario {scenario}: {n} episodes ({n / total:.0%} of the mix); expert outcomes: {rates}")
+    if note := _unmerged_note(Path(root)):
+        lines.append(f"not merged yet{note}")
     return "\n".join(lines)

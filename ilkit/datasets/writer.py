@@ -75,6 +75,17 @@ def publish(src: Path, dst: Path) -> None:
         stage.rename(dst)
 
 
+def shards_dir(root: Path) -> Path:
+    """Where `ilkit collect --workers N` keeps its workers' datasets until they are merged into `root`."""
+    return root.parent / f".{root.name}.ilkit-shards"
+
+
+def completed_shards(root: Path) -> list[Path]:
+    """The worker shards of `root` that hold at least one committed episode."""
+    sdir = shards_dir(root)
+    return sorted(p for p in sdir.glob("shard-*") if (p / "meta" / "info.json").exists()) if sdir.exists() else []
+
+
 def read_episode_log(root: Path) -> list[dict[str, Any]]:
     path = Path(root) / ILKIT_EPISODES
     if not path.exists():
