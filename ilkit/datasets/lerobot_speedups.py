@@ -152,7 +152,7 @@ def linear_features_init(*args, **kwargs) -> None:
     self._column_requires_decoding = {column: require_decoding(f) for column, f in self.items()}
 
 
-ORIGINALS: dict[str, object] = {}  # LeRobot's own functions, kept for the equivalence tests
+ORIGINALS: dict[str, object] = {}  # the libraries' own functions, kept for the equivalence tests
 
 
 def apply() -> None:

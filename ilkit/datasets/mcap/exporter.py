@@ -102,8 +102,8 @@ def export_mcap(root: Path, repo_id: str, episode: int, output: Path) -> list[Pa
     from mcap.writer import Writer
     from mcap_protobuf.schema import register_schema
 
-    from ilkit.datasets.schema import LAYOUTS, unflatten
     from ilkit.datasets import lerobot_speedups
+    from ilkit.datasets.schema import LAYOUTS, unflatten
     from ilkit.datasets.writer import read_episode_log
 
     lerobot_speedups.apply()
