@@ -55,6 +55,21 @@ def test_info_reports_counts_features_and_outcomes(merge_dataset, capsys):
     assert f"scenario merge: {len(log)} episodes (100% of the mix)" in out and f"{outcome} " in out
 
 
+def test_info_points_at_unmerged_worker_shards(merge_dataset, tmp_path, capsys):
+    from ilkit.datasets.writer import shards_dir
+
+    root = tmp_path / "ds"
+    shutil.copytree(merge_dataset[0], root)
+    shutil.copytree(merge_dataset[0], shards_dir(root) / "shard-1")  # as a killed `--workers 2` run leaves it
+    assert main(["info", str(root)]) == 0
+    assert f"not merged yet; 2 completed episodes wait in the worker shards {shards_dir(root)}" in capsys.readouterr().out
+    shutil.rmtree(root)
+    with pytest.raises(SystemExit):
+        main(["info", str(root)])
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: no dataset folder at {root}; 2 completed episodes wait") and "--resume" in err
+
+
 def _corrupt_missing_info(root: Path) -> None:
     (root / "meta/info.json").unlink()
 
@@ -77,7 +92,7 @@ def test_info_on_corrupt_dataset_is_a_clear_error(merge_dataset, tmp_path, capsy
         main(["info", str(root)])
     assert e.value.code == 2
     err = capsys.readouterr().err
-    assert err.startswith("error: ") and str(root) in err and "Traceback" not in err
+    assert err.startswith("error: ") and str(root) in err and "Traceback" not in err, err
 
 
 def test_info_cli_exit_code_and_no_traceback(tmp_path):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -34,10 +35,15 @@ def load_metadata(root: Path, repo_id: str):
     from ilkit.datasets import lerobot_speedups
 
     lerobot_speedups.apply()
+    datasets_log = logging.getLogger("datasets")  # its parquet reader logs the failure raised below
+    level = datasets_log.level
+    datasets_log.setLevel(logging.CRITICAL)
     try:
         return LeRobotDatasetMetadata(repo_id, root=root)
     except Exception as e:  # noqa: BLE001 - any failure here means an unreadable dataset
         raise DatasetError(f"corrupt dataset at {root}: {type(e).__name__}: {e}") from None
+    finally:
+        datasets_log.setLevel(level)
 
 
 def _unmerged_note(root: Path) -> str:
