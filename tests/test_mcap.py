@@ -322,6 +322,17 @@ def test_directory_bad_file_leaves_nothing(tmp_path, capsys):
     assert "imported 1 episodes" in out and "skipped: " in out and "b.mcap" in out
 
 
+def test_export_of_a_corrupt_dataset_is_a_clear_error(merge_dataset, tmp_path, capsys):
+    root = tmp_path / "bad"
+    shutil.copytree(merge_dataset[0], root)
+    episodes = next((root / "meta" / "episodes").rglob("*.parquet"))
+    episodes.write_bytes(episodes.read_bytes()[:100])
+    with pytest.raises(SystemExit) as e:
+        main(["export", "mcap", str(root), "--episode", "0", "--output", str(tmp_path / "x.mcap")])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and err.startswith(f"error: corrupt dataset at {root}") and err.count("\n") == 1
+
+
 def test_round_trip_collected_episode(merge_dataset, tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 

@@ -98,16 +98,15 @@ def export_mcap(root: Path, repo_id: str, episode: int, output: Path) -> list[Pa
     from foxglove_schemas_protobuf.Odometry_pb2 import Odometry
     from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
     from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from mcap.writer import Writer
     from mcap_protobuf.schema import register_schema
 
-    from ilkit.datasets import lerobot_speedups
+    from ilkit.datasets.info import load_metadata
     from ilkit.datasets.schema import LAYOUTS, unflatten
     from ilkit.datasets.writer import read_episode_log
 
-    lerobot_speedups.apply()
-    meta = LeRobotDatasetMetadata(repo_id, root=root)
+    meta = load_metadata(root, repo_id)
     if not 0 <= episode < meta.total_episodes:
         raise ValueError(f"{root}: no episode {episode} (the dataset has {meta.total_episodes})")
     ds = LeRobotDataset(repo_id, root=root, episodes=[episode])
