@@ -3,7 +3,7 @@
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/workers.py --env highway --episodes 48 --workers 1 2
 
 Each worker count runs `ilkit collect --no-images` as its own process on the same seeds; its CPU time is the
-process's and all its children's (writer process, workers), from `os.wait4`. The worker counts run one after
+process's and all its children's (writer process, workers), from `getrusage(RUSAGE_CHILDREN)`. The worker counts run one after
 the other, in reverse order on every second repetition, because this machine's speed drifts within minutes.
 
 If the CPU time per episode stays flat as workers are added, the collection does no extra work in parallel,
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -27,14 +28,14 @@ def run_collect(env: str, episodes: int, duration: float, workers: int, root: Pa
     """(wall s, CPU s) of one `ilkit collect`, its children included."""
     cmd = [sys.executable, "-m", "ilkit.cli", "collect", "--env", env, "--episodes", str(episodes), "--no-images",
            "--workers", str(workers), "--root", str(root), "--set", f"duration={duration}"]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    _, status, usage = os.wait4(proc.pid, 0)
+    done = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     wall = time.perf_counter() - t0
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    if proc.returncode != 0:
-        raise SystemExit(f"ilkit collect --workers {workers} failed (exit {proc.returncode}): {' '.join(cmd)}")
-    return wall, usage.ru_utime + usage.ru_stime
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if done.returncode != 0:
+        raise SystemExit(f"ilkit collect --workers {workers} failed (exit {done.returncode}): {' '.join(cmd)}")
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
 def main() -> None:
@@ -71,10 +72,9 @@ def main() -> None:
     print(f"| workers | wall clock (s) | speed-up over {args.workers[0]} | CPU s per episode | cores busy |")
     print("|---|---|---|---|---|")
     for w, rs in results.items():
-        cells = [" / ".join(fmt.format(f(r, b)) for r, b in zip(rs, base)) for fmt, f in (
-            ("{:.1f}", lambda r, b: r[0]), ("{:.2f}", lambda r, b: b[0] / r[0]),
-            ("{:.2f}", lambda r, b: r[1] / args.episodes), ("{:.2f}", lambda r, b: r[1] / r[0]))]
-        print(f"| {w} | {' | '.join(cells)} |")
+        columns = ([f"{wall:.1f}" for wall, _ in rs], [f"{b[0] / wall:.2f}" for (wall, _), b in zip(rs, base)],
+                   [f"{cpu / args.episodes:.2f}" for _, cpu in rs], [f"{cpu / wall:.2f}" for wall, cpu in rs])
+        print(f"| {w} | {' | '.join(' / '.join(c) for c in columns)} |")
 
 
 if __name__ == "__main__":
