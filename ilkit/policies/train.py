@@ -36,15 +36,13 @@ class TrainingWindows:
     """A `VectorWindows` dataset with the attributes LeRobot's training loop reads from a `LeRobotDataset`."""
 
     def __init__(self, repo_id: str, root: Path, policy_cfg) -> None:
-        from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+        from lerobot.datasets.io_utils import load_info
 
-        from ilkit.datasets import lerobot_speedups
         from ilkit.policies.features.windows import VectorWindows
 
-        lerobot_speedups.apply()
-        self.meta = LeRobotDatasetMetadata(repo_id, root=root)
-        delta_timestamps, keys = policy_cfg.vector_windows(self.meta.fps)
+        delta_timestamps, keys = policy_cfg.vector_windows(load_info(root).fps)
         self.windows = VectorWindows(repo_id, root, delta_timestamps, keys=keys)
+        self.meta = self.windows.meta
         self.episodes = None
         self.absolute_to_relative_idx = None
         self.num_frames = len(self.windows)

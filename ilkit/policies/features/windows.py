@@ -44,7 +44,7 @@ class VectorWindows(torch.utils.data.Dataset):
     ) -> None:
         lerobot_speedups.apply()
         lerobot = LeRobotDataset(repo_id, root=root, episodes=episodes, tolerance_s=tolerance_s)
-        meta = lerobot.meta
+        self.meta = meta = lerobot.meta
         delta_timestamps = {k: list(v) for k, v in delta_timestamps.items()}
         check_delta_timestamps(delta_timestamps, meta.fps, tolerance_s)
         self.delta_indices = {
