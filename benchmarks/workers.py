@@ -87,8 +87,7 @@ def main() -> None:
                 assert len(read_episode_log(root)) == args.episodes, f"{root}: wrong episode count"
                 results[run].append((wall, cpu))
                 shutil.rmtree(root)
-                print(f"repetition {rep + 1}, {label(run)} worker(s): {wall:.1f} s wall, {cpu:.1f} s CPU",
-                      flush=True)
+                print(f"repetition {rep + 1}, workers {label(run)}: {wall:.1f} s wall, {cpu:.1f} s CPU", flush=True)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
