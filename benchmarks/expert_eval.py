@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ilkit.collectors.highway.collector import outcome_of
 from ilkit.collectors.highway.env import DrivingEnv
 from ilkit.collectors.highway.expert import Expert
 from ilkit.collectors.highway.scenarios import SCENARIOS
@@ -50,8 +51,7 @@ def run_episode(env: DrivingEnv, expert: Expert, seed: int, stats: Stats) -> Non
     stats.seconds += time.perf_counter() - t0
     stats.lengths.append(steps)
     stats.crashed_npcs.append(len(crashed))
-    outcome = ("success" if info["is_success"] else "collision" if info["crashed"]
-               else "offroad" if info["offroad"] else "timeout")
+    outcome = outcome_of(info)
     stats.outcomes.append(outcome)
     if outcome != "success":
         stats.failed_seeds.append((seed, outcome))
